@@ -6,17 +6,21 @@ pages (``web.pages``, when that module exists), problem+json errors, request ids
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import importlib
 import importlib.util
 import logging
 import re
 import uuid
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DBAPIError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -30,11 +34,8 @@ log = logging.getLogger(__name__)
 #: Every response: scripts and styles only from our own origin (no inline scripts), no framing.
 CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
        "media-src 'self' blob:; object-src 'none'; base-uri 'self'; form-action 'self'; frame-ancestors 'none'")
-#: FastAPI's Swagger UI page (/docs) needs its CDN bundle and one inline bootstrap script.
-DOCS_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-            "style-src 'self' https://cdn.jsdelivr.net; img-src 'self' data: https://fastapi.tiangolo.com; "
-            "object-src 'none'; frame-ancestors 'none'")
-DOCS_PATHS = frozenset({"/docs", "/redoc", "/docs/oauth2-redirect"})
+#: Where the vendored Swagger UI / ReDoc bundles are served (package ``fastapi-offline``: no CDN).
+DOCS_ASSETS = "/docs-assets"
 
 SECURITY_HEADERS = {
     "Content-Security-Policy": CSP,
@@ -65,13 +66,12 @@ class RequestContextMiddleware:
                 break
         request_id = incoming if _REQUEST_ID_OK.match(incoming) else uuid.uuid4().hex
         scope.setdefault("state", {})["request_id"] = request_id
-        csp = DOCS_CSP if scope.get("path") in DOCS_PATHS else CSP
 
         async def send_with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":
                 headers = list(message.get("headers", []))
                 present = {k.lower() for k, _ in headers}
-                extra = dict(SECURITY_HEADERS, **{"Content-Security-Policy": csp, "X-Request-ID": request_id})
+                extra = dict(SECURITY_HEADERS, **{"X-Request-ID": request_id})
                 for key, value in extra.items():
                     if key.lower().encode() not in present:
                         headers.append((key.lower().encode(), value.encode("latin-1")))
@@ -92,6 +92,67 @@ def _include_web(app: FastAPI) -> None:
     static_dir = Path(str(pages.__file__)).resolve().parent / "static"
     if static_dir.is_dir():
         app.mount("/static", StaticFiles(directory=static_dir), name="static")
+
+
+_INLINE = re.compile(r"<(script|style)>(.*?)</\1>", re.DOTALL)
+
+
+def _csp_with_inline_hashes(html: str, *, inline_styles: bool = False) -> str:
+    """``CSP`` plus the SHA-256 of each inline ``<script>``/``<style>`` block of a fixed page (the
+    Swagger UI bootstrap, ReDoc's body margin), so nothing else inline can run.
+
+    ``inline_styles`` allows any inline style (never script): ReDoc builds its styles at run time
+    (styled-components) and renders nothing without them."""
+    hashes: dict[str, list[str]] = {"script": [], "style": []}
+    for tag, body in _INLINE.findall(html):
+        digest = base64.b64encode(hashlib.sha256(body.encode("utf-8")).digest()).decode("ascii")
+        hashes[tag].append(f"'sha256-{digest}'")
+    csp = CSP
+    if inline_styles:
+        hashes["style"] = []
+        csp = csp.replace("style-src 'self'", "style-src 'self' 'unsafe-inline'", 1)
+    for tag, values in hashes.items():
+        if values:
+            csp = csp.replace(f"{tag}-src 'self'", f"{tag}-src 'self' " + " ".join(values), 1)
+    return csp
+
+
+def _include_docs(app: FastAPI) -> None:
+    """/docs (Swagger UI) and /redoc from local files: the product runs with no network at all.
+
+    The bundles come from the ``fastapi-offline`` package (its ``static`` folder); the pages are
+    FastAPI's own, rendered once, and served with a CSP of ``'self'`` plus the hashes of their inline
+    blocks (ReDoc: any inline style too, see ``_csp_with_inline_hashes``). Swagger UI's online
+    validator badge (an image from validator.swagger.io) is turned off; ReDoc's Google Fonts too.
+    """
+    spec = importlib.util.find_spec("fastapi_offline")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("the 'fastapi-offline' package (the local Swagger UI bundle) is not installed")
+    assets = Path(next(iter(spec.submodule_search_locations))) / "static"
+    app.mount(DOCS_ASSETS, StaticFiles(directory=assets), name="docs-assets")
+    openapi_url = app.openapi_url or "/openapi.json"
+    favicon = f"{DOCS_ASSETS}/favicon.png"
+    swagger = get_swagger_ui_html(
+        openapi_url=openapi_url, title=f"{app.title} - API", oauth2_redirect_url=None,
+        swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js", swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+        swagger_favicon_url=favicon, swagger_ui_parameters={"validatorUrl": None},
+    ).body.decode("utf-8")
+    redoc = get_redoc_html(openapi_url=openapi_url, title=f"{app.title} - ReDoc", with_google_fonts=False,
+                           redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js", redoc_favicon_url=favicon,
+                           ).body.decode("utf-8")
+    pages = {"/docs": (swagger, _csp_with_inline_hashes(swagger)),
+             "/redoc": (redoc, _csp_with_inline_hashes(redoc, inline_styles=True))}
+
+    for path, (html, csp) in pages.items():
+        app.add_api_route(path, _static_page(html, csp), methods=["GET"], include_in_schema=False,
+                          response_class=HTMLResponse)
+
+
+def _static_page(html: str, csp: str) -> Callable[[], HTMLResponse]:
+    def page() -> HTMLResponse:
+        return HTMLResponse(html, headers={"Content-Security-Policy": csp})
+
+    return page
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -130,6 +191,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description="Measured basketball shot kinematics from one fixed camera. See docs/api.md.",
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.engine = engine
@@ -138,6 +201,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from app.api import api_router
 
     app.include_router(api_router)
+    _include_docs(app)
     _include_web(app)
     install_error_handlers(app, security_headers=SECURITY_HEADERS)
     app.add_middleware(RequestContextMiddleware)

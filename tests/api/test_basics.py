@@ -145,3 +145,24 @@ def test_openapi_lists_the_contract(client: TestClient) -> None:
               "/api/batches", "/api/batches/{batch_id}", "/api/healthz", "/api/readyz"]:
         assert p in paths, p
     assert client.get("/docs").status_code == 200
+
+
+def test_docs_pages_are_local_with_a_strict_csp(client: TestClient) -> None:
+    """/docs and /redoc name no outside URL; their bundles come from /docs-assets; no inline script
+    runs but the hashed bootstrap (the browser check is tests/web/test_docs_offline.py)."""
+    import base64
+    import hashlib
+    import re
+
+    for path, bundle in (("/docs", "/docs-assets/swagger-ui-bundle.js"), ("/redoc", "/docs-assets/redoc.standalone.js")):
+        r = client.get(path)
+        assert r.status_code == 200
+        assert "http://" not in r.text and "https://" not in r.text, path
+        assert f'src="{bundle}"' in r.text
+        assert client.get(bundle).status_code == 200
+        csp = {d.split()[0]: d for d in (x.strip() for x in r.headers["content-security-policy"].split(";")) if d}
+        assert "'unsafe-inline'" not in csp["script-src"] and "http" not in r.headers["content-security-policy"]
+        for script in re.findall(r"<script>(.*?)</script>", r.text, re.DOTALL):
+            digest = base64.b64encode(hashlib.sha256(script.encode()).digest()).decode()
+            assert f"'sha256-{digest}'" in csp["script-src"], path
+    assert client.get("/docs-assets/swagger-ui.css").status_code == 200
