@@ -24,6 +24,7 @@ import json
 import logging
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -68,6 +69,14 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-
 _MIRROR_Z = np.array([1.0, 1.0, -1.0])
 # A starting focal length 30 % off leaves tens of pixels of error; beyond this the start is not a pose.
 _FOCAL_START_RMS_PX = 40.0
+# Relative 1-sigma of the focal length by where it came from (docs/calibration.md, "How well the focal
+# length is known"); a preset has its own (lens_presets.FOCAL_SIGMA_REL), an estimate its fit's.
+# Typed in: 2 %, the spread of checkerboard calibrations of one camera between units, sessions and
+# small mode changes (a stabiliser or digital zoom changes it by far more: say so with fx_sigma_rel).
+GIVEN_FOCAL_SIGMA_REL = 0.02
+# A Gyroflow profile is a checkerboard fit of the exact camera model and mode: unit-to-unit only.
+GYROFLOW_FOCAL_SIGMA_REL = 0.01
+FOCAL_SOURCES = ("given", "preset", "gyroflow", "estimated")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -375,21 +384,63 @@ def load_calibration(src: str | Path | Mapping[str, Any], video_size: tuple[int,
                            for p in points)
             log.info("calibration scaled from %dx%d to the video's %dx%d", *image_size, vw, vh)
             image_size = (vw, vh)
+    focal_sigma, focal_source = _focal_prior(intr_src)
     if isinstance(intr_src, Mapping) and intr_src.get("estimate_focal", False) is not False:
         if intr_src["estimate_focal"] is not True:
             raise _fail("intrinsics.estimate_focal must be true or false")
-        intr = estimate_focal(intr, points, handedness)  # type: ignore[arg-type]
+        intr, est_sigma = _estimate_focal(intr, points, handedness)  # type: ignore[arg-type]
+        if est_sigma is not None:
+            focal_sigma, focal_source = est_sigma, "estimated"
     readout = doc.get("rolling_shutter_readout_s", 0.0)
     if isinstance(readout, bool) or not isinstance(readout, int | float) or not 0.0 <= float(readout) < 0.1:
         raise _fail("rolling_shutter_readout_s must be a number of seconds in [0, 0.1) (first to last "
                     "row; 0 for a global shutter)")
     return CalibrationInput(image_size=image_size, intrinsics=intr, points=points,
                             handedness=handedness,  # type: ignore[arg-type]
-                            rolling_shutter_readout_s=float(readout))
+                            rolling_shutter_readout_s=float(readout), focal_sigma_rel=focal_sigma,
+                            focal_source=focal_source)
+
+
+def _focal_prior(intr_src: Any) -> tuple[float, str]:
+    """(relative 1-sigma, source) of the focal length given by a calibration's ``intrinsics``.
+
+    A preset: its documented tolerance; a Gyroflow profile: GYROFLOW_FOCAL_SIGMA_REL; numbers typed
+    in: GIVEN_FOCAL_SIGMA_REL. ``intrinsics.fx_sigma_rel`` (a fraction, 0.01 = 1 %) overrides any of
+    them; ``intrinsics.fx_source`` (written back by ``calibration_to_dict``) names the source.
+    """
+    if isinstance(intr_src, str):
+        if intr_src.lower().endswith(".json"):
+            return GYROFLOW_FOCAL_SIGMA_REL, "gyroflow"
+        return lens_presets.focal_sigma_rel(intr_src), "preset"
+    if not isinstance(intr_src, Mapping):
+        return GIVEN_FOCAL_SIGMA_REL, "given"
+    if "fisheye_params" in intr_src or "gyroflow" in intr_src:
+        sigma, source = GYROFLOW_FOCAL_SIGMA_REL, "gyroflow"
+    elif "preset" in intr_src:
+        sigma, source = lens_presets.focal_sigma_rel(str(intr_src["preset"])), "preset"
+    else:
+        sigma, source = GIVEN_FOCAL_SIGMA_REL, "given"
+    if intr_src.get("fx_source") is not None:
+        if intr_src["fx_source"] not in FOCAL_SOURCES:
+            raise _fail(f"intrinsics.fx_source must be one of {', '.join(FOCAL_SOURCES)}, got "
+                        f"{intr_src['fx_source']!r}")
+        source = str(intr_src["fx_source"])
+    if intr_src.get("fx_sigma_rel") is not None:
+        sigma = _number(intr_src["fx_sigma_rel"], "intrinsics.fx_sigma_rel")
+        if not 0.0 <= sigma < 0.5:
+            raise _fail(f"intrinsics.fx_sigma_rel is the focal length's relative 1-sigma (0.02 = 2 %), in "
+                        f"[0, 0.5); got {sigma!r}")
+    return float(sigma), source
 
 
 def estimate_focal(intr: Intrinsics, points: tuple[CalibrationPoint, ...], handedness: Handedness = "right"
                    ) -> Intrinsics:
+    """The intrinsics with the focal length fitted to the points (see ``_estimate_focal``)."""
+    return _estimate_focal(intr, points, handedness)[0]
+
+
+def _estimate_focal(intr: Intrinsics, points: tuple[CalibrationPoint, ...], handedness: Handedness = "right"
+                    ) -> tuple[Intrinsics, float | None]:
     """Refine the focal length together with the pose from the clicked points.
 
     For a camera without a lens profile (a phone: presets are +/-10 % on fx), the focal length is
@@ -403,8 +454,10 @@ def estimate_focal(intr: Intrinsics, points: tuple[CalibrationPoint, ...], hande
         handedness: the points' frame.
 
     Returns:
-        The intrinsics with fx, fy scaled by the estimated factor (unchanged when the points do not
-        form a consistent right-handed set: ``solve_calibration`` then explains what is wrong).
+        The intrinsics with fx, fy scaled by the estimated factor and the factor's relative 1-sigma
+        (from the LM covariance over pose and scale together, residual variance floored at
+        MIN_CLICK_SIGMA_PX^2): unchanged intrinsics and None when the points do not form a
+        consistent right-handed set (``solve_calibration`` then explains what is wrong).
 
     Raises:
         CalibrationError: fewer than 6 points, all points in one plane, or no stable estimate.
@@ -420,7 +473,7 @@ def estimate_focal(intr: Intrinsics, points: tuple[CalibrationPoint, ...], hande
     sol = _solve_pose(intr, world, uv, False, DEFAULT_RANSAC_THRESHOLD_PX)
     if sol is None or not sol.consistent(_FOCAL_START_RMS_PX):
         log.info("focal length not estimated: the points do not yet fit a right-handed pose")
-        return intr
+        return intr, None
     w_in, uv_in = world[sol.inliers], uv[sol.inliers]
 
     def with_scale(scale: float) -> Intrinsics:
@@ -445,7 +498,7 @@ def estimate_focal(intr: Intrinsics, points: tuple[CalibrationPoint, ...], hande
                     f"lens calibration")
     log.info("focal length estimated from %d points: fx %.1f -> %.1f px (+/- %.1f %%)", len(w_in), intr.fx,
              intr.fx * scale, 100 * sigma_rel)
-    return with_scale(scale)
+    return with_scale(scale), sigma_rel
 
 
 def calibration_to_dict(ci: CalibrationInput) -> dict[str, Any]:
@@ -454,7 +507,8 @@ def calibration_to_dict(ci: CalibrationInput) -> dict[str, Any]:
     out: dict[str, Any] = {
         "image_size": [int(ci.image_size[0]), int(ci.image_size[1])],
         "intrinsics": {"model": intr.model, "fx": float(intr.fx), "fy": float(intr.fy),
-                       "cx": float(intr.cx), "cy": float(intr.cy), "dist": [float(d) for d in intr.dist]},
+                       "cx": float(intr.cx), "cy": float(intr.cy), "dist": [float(d) for d in intr.dist],
+                       "fx_sigma_rel": float(ci.focal_sigma_rel), "fx_source": ci.focal_source},
         "points": [{"name": p.name, "world": [float(v) for v in p.world], "image": [float(v) for v in p.image]}
                    for p in ci.points],
     }
@@ -796,7 +850,44 @@ def solve_calibration(ci: CalibrationInput, *, ransac_threshold_px: float = DEFA
     return CalibrationReport(pose=pose, rms_px=sol.rms, point_errors_px=tuple(float(e) for e in sol.errors),
                              inliers=tuple(bool(b) for b in sol.inliers), warnings=tuple(warnings),
                              point_names=names, handedness=ci.handedness,
-                             pose_covariance=cov)
+                             pose_covariance=cov, focal_sigma_rel=float(ci.focal_sigma_rel),
+                             focal_source=ci.focal_source)
+
+
+def solve_with_focal_scale(ci: CalibrationInput, scale: float, report: CalibrationReport | None = None
+                           ) -> CalibrationReport:
+    """The calibration solved again with fx and fy multiplied by ``scale`` (all else kept).
+
+    The clicked points pin the pose: with another focal length the camera moves (mostly along its
+    axis), so a focal length's uncertainty is propagated by re-solving, not by scaling. With the
+    nominal ``report`` the pose is refined from its pose on its inliers (Levenberg-Marquardt, a few
+    milliseconds, the same inliers); without it the full solve runs (RANSAC, no handedness check).
+
+    Args:
+        ci: the parsed calibration.
+        scale: focal length factor, e.g. 1.1 for +10 %.
+        report: the nominal solve (``solve_calibration(ci)``), for the warm start.
+
+    Returns:
+        A CalibrationReport whose pose has the scaled intrinsics (pose covariance re-computed there).
+    """
+    intr = ci.intrinsics
+    scaled = Intrinsics(intr.model, intr.fx * scale, intr.fy * scale, intr.cx, intr.cy, tuple(intr.dist),
+                        tuple(intr.image_size))  # type: ignore[arg-type]
+    ci2 = replace(ci, intrinsics=scaled)
+    if report is None:
+        return solve_calibration(ci2, check_handedness=False)
+    world = from_user_frame(np.array([p.world for p in ci.points], dtype=np.float64), ci.handedness)
+    uv = np.array([p.image for p in ci.points], dtype=np.float64)
+    mask = np.asarray(report.inliers, dtype=bool)
+    if mask.shape != (world.shape[0],) or int(mask.sum()) < MIN_POINTS:
+        return solve_calibration(ci2, check_handedness=False)
+    rvec, tvec = _refine(scaled, world[mask], uv[mask], np.asarray(report.pose.rvec, dtype=np.float64),
+                         np.asarray(report.pose.tvec, dtype=np.float64))
+    sol = _Solution(scaled, world, uv, rvec, tvec, mask)
+    cov = _pose_covariance(scaled, world[mask], uv[mask], rvec, tvec)
+    return replace(report, pose=CameraPose(intrinsics=scaled, rvec=rvec.copy(), tvec=tvec.copy()), rms_px=sol.rms,
+                   point_errors_px=tuple(float(e) for e in sol.errors), pose_covariance=cov)
 
 
 def _pose_covariance(intr: Intrinsics, world: np.ndarray, uv: np.ndarray, rvec: np.ndarray,
@@ -875,7 +966,9 @@ def report_to_dict(report: CalibrationReport) -> dict[str, Any]:
 
     Keys: ``reprojection_error_px``; ``points`` [{name, error_px, inlier}]; ``camera_position_m`` (the
     user's frame); ``warnings``; plus ``handedness``, ``rvec``/``tvec`` (internal frame),
-    ``rotation_sigma_deg``, ``camera_position_sigma_m`` (1-sigma from the pose covariance, or null).
+    ``rotation_sigma_deg``, ``camera_position_sigma_m`` (1-sigma from the pose covariance, or null;
+    both with the intrinsics held fixed), ``focal_length_px`` (mean of fx, fy), ``focal_sigma_rel``
+    (its relative 1-sigma) and ``focal_source`` (``preset``, ``given``, ``gyroflow``, ``estimated``).
     """
     cam = to_user_frame(report.pose.position_m, report.handedness)
     names = report.point_names or tuple(f"point {i + 1}" for i in range(len(report.point_errors_px)))
@@ -890,6 +983,9 @@ def report_to_dict(report: CalibrationReport) -> dict[str, Any]:
         "tvec": [float(v) for v in np.asarray(report.pose.tvec).ravel()],
         "rotation_sigma_deg": None,
         "camera_position_sigma_m": None,
+        "focal_length_px": float(0.5 * (report.pose.intrinsics.fx + report.pose.intrinsics.fy)),
+        "focal_sigma_rel": float(getattr(report, "focal_sigma_rel", 0.0)),
+        "focal_source": getattr(report, "focal_source", "unknown"),
     }
     cov = getattr(report, "pose_covariance", None)
     if cov is not None:
@@ -935,5 +1031,5 @@ def pose_from_dict(d: Mapping[str, Any], intr: Intrinsics) -> CameraPose:
 __all__ = [
     "calibration_to_dict", "estimate_focal", "from_user_frame", "load_calibration", "load_gyroflow_profile", "pixel_rays",
     "pose_from_dict", "pose_sigmas", "project_points", "report_to_dict", "scale_intrinsics",
-    "solve_calibration", "to_user_frame", "undistort_points",
+    "solve_calibration", "solve_with_focal_scale", "to_user_frame", "undistort_points",
 ]

@@ -556,6 +556,7 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
                                 max_nfev=50)
         n_nfev += int(sol.nfev)
     x = sol.x
+    t0_fit = t0
     p0, v0 = x[:3].copy(), x[3:6].copy()
 
     # Covariance from the Jacobian of the whitened (robustly weighted) residuals at the solution.
@@ -626,6 +627,8 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
         "residuals_px": e_uv, "radius_residuals_px": e_r, "frames": obs.frames,
         "times_s": obs.times, "nfev": n_nfev, "elapsed_ms": elapsed_ms,
         "start_p0_m": p_init, "start_v0_mps": v_init, "chi2_dof": s2,
+        # what refit_with_pose needs to solve the same problem through another camera
+        "x_fit": x.copy(), "t0_fit_s": t0_fit, "fit_readout": fit_readout, "fit_radius_bias": model.fit_rbias,
         "rmse_radius_px": float(np.sqrt(np.nanmean(e_r[model.r_mask] ** 2))) if np.any(model.r_mask)
         else float("nan"),
     }
@@ -641,6 +644,83 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
     return ShotFit(method="reprojection", release_time_s=t0, p0_m=p0, v0_mps=v0, covariance=cov,
                    rmse_px=rmse, n_points=int(obs.times.size), inlier_mask=inliers, physics=params,
                    warnings=tuple(warnings), extra=extra)
+
+
+def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: CameraPose,
+                    max_iter: int = 5, step_tol: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """The release state of a reprojection fit solved again through another camera.
+
+    The same problem as the nominal fit's last solve (the same observations after any impact cut,
+    the same noise levels, lift prior, readout and radius-bias terms, the same release time) with the
+    camera replaced, warm-started from the nominal solution: a few iterations. Used to propagate an
+    uncertainty of the camera that the linear pose term cannot (the focal length, whose change
+    moves the solved pose: uncertainty.with_focal_uncertainty).
+
+    Args:
+        nominal: a ``fit_reprojection`` result for ``flight`` and ``release``.
+        flight, release: what it was fitted on.
+        pose: the other camera.
+        max_iter: Gauss-Newton steps at most.
+        step_tol: stop when a step is below this fraction of the move from the nominal state.
+
+    Returns:
+        p0 (3,) m and v0 (3,) m/s at ``nominal.release_time_s``.
+
+    Raises:
+        FitError: ``nominal`` is not a reprojection fit made by this version.
+    """
+    ex = nominal.extra
+    if nominal.method != "reprojection" or "x_fit" not in ex:
+        raise FitError("refit_with_pose needs a reprojection fit")
+    obs = _free_flight(flight, release)
+    frames = np.asarray(ex["frames"], dtype=np.int64)
+    keep = np.isin(obs.frames, frames)
+    if int(keep.sum()) != frames.size:
+        raise FitError("the flight does not hold the nominal fit's observations")
+    obs = _Obs(obs.frames[keep], np.asarray(ex["times_s"], dtype=np.float64), obs.uv[keep], obs.r[keep],
+               obs.index[keep])
+    model = _Model(pose, obs, float(ex["t0_fit_s"]), nominal.physics, bool(ex["lift_fitted"]),
+                   bool(ex["silhouette"]), float(ex["sigma_uv_px"]), float(ex["sigma_r_px"]),
+                   bool(ex["use_radius"]), bool(ex["fit_readout"]), bool(ex["fit_radius_bias"]))
+    x0 = np.asarray(ex["x_fit"], dtype=np.float64)
+    x = x0.copy()
+
+    def cost(res: np.ndarray) -> float:
+        return float(np.sum(2.0 * (np.sqrt(1.0 + res * res / F_SCALE**2) - 1.0)))
+
+    # Iteratively reweighted Gauss-Newton (soft_l1's weights) with step halving: from the nominal
+    # solution the new optimum is a short, smooth move, and each step cuts its error about tenfold
+    # (2 to 3 steps leave under 1 % of the move), where the trust region's cautious first steps took
+    # 20 to 30 evaluations.
+    with np.errstate(over="ignore", invalid="ignore"):
+        res = model.fun(x)
+        c = cost(res)
+        for _ in range(max(1, max_iter)):
+            J = model.jac(x)
+            w = 1.0 / np.sqrt(np.sqrt(1.0 + res * res / F_SCALE**2))
+            try:
+                dx = np.linalg.lstsq(J * w[:, None], -w * res, rcond=None)[0]
+            except np.linalg.LinAlgError as exc:
+                raise FitError(f"the refit's Jacobian is singular: {exc}") from None
+            for _half in range(6):
+                res_new = model.fun(x + dx)
+                c_new = cost(res_new)
+                if c_new <= c or not np.isfinite(c):
+                    break
+                dx = 0.5 * dx
+            else:
+                break           # no step lowers the cost: at the optimum (or stuck)
+            x, res, c = x + dx, res_new, c_new
+            if float(np.max(np.abs(dx[:6]))) <= step_tol * max(float(np.max(np.abs((x - x0)[:6]))), 1e-9):
+                break
+    if not np.all(np.isfinite(x)):
+        raise FitError("the refit through the other camera did not converge")
+    p0, v0 = x[:3].copy(), x[3:6].copy()
+    t_fit = float(ex["t0_fit_s"])
+    if abs(nominal.release_time_s - t_fit) > 0:
+        lift_k = float(x[model.i_lift]) if model.fit_lift else 0.0
+        p0, v0 = physics.state_at(p0, v0, nominal.release_time_s, nominal.physics, t_fit, lift_k)
+    return p0, v0
 
 
 def _pose_term(model: _Model, x: np.ndarray, Jw: np.ndarray, w: np.ndarray, pose: CameraPose,

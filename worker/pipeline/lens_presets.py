@@ -23,6 +23,15 @@ How the values were derived (assumptions, stated so they can be checked):
   1442 px at 1920 wide. Phones correct distortion in their image processor: distortion zero. Video
   stabilisation crops 5 to 15 % more (fx 1500 to 1650): treat this preset as +/-10 % on fx.
 
+How well each preset's focal length is known (``focal_sigma_rel``, a relative 1-sigma that the
+calibration carries into every shot's uncertainty, docs/calibration.md):
+
+- GoPro HERO7 Linear: 3 %. The in-camera dewarp is the same on every unit, and the study's own
+  calibration of this camera is 0.5 % from the preset; the rest is the field of view figure (86 deg
+  is rounded: 85.5 to 86.5 deg is 1.2 % of fx) and the unit-to-unit spread of the lens mount.
+- Phone main camera: 10 %. Phones differ (24 to 28 mm equivalent is 8 % either side of 26 mm) and
+  video stabilisation crops 5 to 15 % more.
+
 A wrong focal length mostly biases the camera distance (and so the ball's depth and speed) by the same
 factor; the calibration solve cannot detect a wrong fx from a few points, so say which preset you used.
 """
@@ -44,6 +53,13 @@ _PRESETS: dict[str, Intrinsics] = {
         dist=(0.0, 0.0, 0.0, 0.0, 0.0), image_size=(1920, 1080)),
 }
 
+# Relative 1-sigma of each preset's fx (and fy): see the module docstring.
+FOCAL_SIGMA_REL: dict[str, float] = {
+    "gopro-hero7-black-linear-1080p": 0.03,
+    "gopro-hero7-black-linear-4k": 0.03,
+    "phone-main-1080p": 0.10,
+}
+
 # One-line descriptions for a UI's drop-down and for error messages.
 DESCRIPTIONS: dict[str, str] = {
     "gopro-hero7-black-linear-1080p": "GoPro HERO7 Black, Linear, 1920x1080 (HFOV about 86 deg), approximate",
@@ -57,6 +73,16 @@ def preset_names() -> list[str]:
     return sorted(_PRESETS)
 
 
+def _key(name: str) -> str:
+    return str(name).strip().lower().replace("_", "-").replace(" ", "-")
+
+
+def focal_sigma_rel(name: str) -> float:
+    """Relative 1-sigma of a preset's focal length (``get_preset``'s name rules; unknown: raises)."""
+    get_preset(name)
+    return FOCAL_SIGMA_REL[_key(name)]
+
+
 def get_preset(name: str) -> Intrinsics:
     """The intrinsics of a named preset at its native resolution.
 
@@ -66,7 +92,7 @@ def get_preset(name: str) -> Intrinsics:
     Raises:
         CalibrationError: unknown preset (the message lists the known ones).
     """
-    key = str(name).strip().lower().replace("_", "-").replace(" ", "-")
+    key = _key(name)
     try:
         return _PRESETS[key]
     except KeyError:

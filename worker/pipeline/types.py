@@ -83,6 +83,11 @@ class CalibrationInput:
     points: tuple[CalibrationPoint, ...]
     handedness: Literal["right", "left"] = "right"
     rolling_shutter_readout_s: float = 0.0
+    # Relative 1-sigma of the focal length (fx and fy together) and where the value came from
+    # (``preset``, ``given``, ``gyroflow``, ``estimated``; docs/calibration.md, "How well the focal
+    # length is known"). The default is the engine's for a focal length typed in by the user.
+    focal_sigma_rel: float = 0.02
+    focal_source: str = "given"
 
 
 @dataclass(frozen=True)
@@ -137,8 +142,13 @@ class CalibrationReport:
     warnings: tuple[str, ...]
     point_names: tuple[str, ...] = ()
     handedness: Literal["right", "left"] = "right"
-    # float64 (6, 6) covariance of (rvec, tvec) from the LM Jacobian, or None when unknown.
+    # float64 (6, 6) covariance of (rvec, tvec) from the LM Jacobian, or None when unknown. It holds
+    # the intrinsics FIXED: the focal length's own uncertainty is the two fields below, propagated
+    # into a shot by uncertainty.with_focal_uncertainty (the pose re-solved at fx (1 +/- sigma)).
     pose_covariance: np.ndarray | None = None
+    # Relative 1-sigma of the focal length and where it came from (CalibrationInput's).
+    focal_sigma_rel: float = 0.0
+    focal_source: str = "unknown"
 
     @property
     def camera_position_m(self) -> np.ndarray:
