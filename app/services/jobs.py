@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import logging
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -16,6 +17,7 @@ from app.config import Settings
 from app.db import write_transaction
 from app.errors import Conflict, NotFound, Unprocessable
 from app.models import Batch, Calibration, Job, JobAttempt, JobState, Shot, Video, new_id
+from worker.pipeline.options import OptionError, config_from_options
 
 log = logging.getLogger(__name__)
 
@@ -39,10 +41,20 @@ def _check_refs(session: Session, video_ids: Iterable[str], calibration_ids: Ite
             raise Unprocessable(f"unknown {what} id(s): {shown}{more}", missing=missing[:100])
 
 
-def _check_options(options: Mapping[str, Any], settings: Settings) -> dict[str, Any]:
+def _check_options(options: Mapping[str, Any], settings: Settings, *, item: int | None = None) -> dict[str, Any]:
+    """The options as stored, after the engine's own rules (``worker.pipeline.options``) accepted them:
+    a typo or a wrong type is a 422 now, not a failed job later. ``item``: the batch index, named in
+    the message."""
+    where = "" if item is None else f"items[{item}]: "
+    extra: dict[str, Any] = {} if item is None else {"item": item}
     opts = dict(options)
     if "_fault" in opts and not settings.enable_fault_injection:
-        raise Unprocessable("option '_fault' is for tests only (MONOSHOT_ENABLE_FAULT_INJECTION)")
+        raise Unprocessable(f"{where}option '_fault' is for tests only (MONOSHOT_ENABLE_FAULT_INJECTION)",
+                            code="bad_option", option="_fault", **extra)
+    try:
+        config_from_options(opts)
+    except OptionError as exc:
+        raise Unprocessable(f"{where}{exc}", code=exc.code, option=exc.option, known=exc.known, **extra) from exc
     return opts
 
 
@@ -51,7 +63,8 @@ def submit_job(session: Session, *, video_id: str, calibration_id: str, options:
     """Queue one job. The same Idempotency-Key returns the same job, unchanged (Q9).
 
     Raises:
-        Unprocessable: unknown video/calibration, a bad key, or test-only options.
+        Unprocessable: unknown video/calibration, a bad key, an option the engine refuses (unknown,
+            wrong type; the body names it in ``option`` with the ``known`` ones), or test-only options.
         Conflict: the Idempotency-Key was used for a different request.
     """
     if idempotency_key is not None and not (0 < len(idempotency_key) <= MAX_IDEMPOTENCY_KEY_CHARS):
@@ -68,9 +81,19 @@ def submit_job(session: Session, *, video_id: str, calibration_id: str, options:
 
 
 def submit_batch(session: Session, *, items: Sequence[Mapping[str, Any]], settings: Settings) -> tuple[Batch, list[str]]:
-    """Queue many jobs in one transaction: ids validated with one query per table, one bulk insert."""
-    rows = [{"video_id": it["video_id"], "calibration_id": it["calibration_id"],
-             "options": _check_options(it.get("options") or {}, settings)} for it in items]
+    """Queue many jobs in one transaction: ids validated with one query per table, one bulk insert.
+
+    All or nothing, as for unknown ids: one item with a bad option is a 422 naming it (``item``, its
+    index) and nothing is queued."""
+    rows = []
+    accepted: set[str] = set()  # the items of a batch mostly share their options: check each set once
+    for n, it in enumerate(items):
+        options = dict(it.get("options") or {})
+        key = json.dumps(options, sort_keys=True, default=repr)
+        if key not in accepted:
+            _check_options(options, settings, item=n)
+            accepted.add(key)
+        rows.append({"video_id": it["video_id"], "calibration_id": it["calibration_id"], "options": options})
     with write_transaction(session):
         _check_refs(session, (r["video_id"] for r in rows), (r["calibration_id"] for r in rows))
         batch = Batch(id=new_id(), item_count=len(rows))

@@ -79,13 +79,44 @@ def test_fault_option_refused_unless_enabled(client: TestClient, refs: dict[str,
     assert r.status_code == 422 and "_fault" in r.json()["detail"]
 
 
+@pytest.mark.parametrize("options, option, needle", [
+    ({"methd": "fixed-depth"}, "methd", "unknown option 'methd'; known: "),
+    ({"method": "x"}, "method", "option 'method' must be 'reprojection' or 'fixed-depth'"),
+    ({"physics": {"cd": "abc"}}, "physics.cd", "option 'physics.cd' must be a number, not 'abc'"),
+    ({"max_bridge_frames": "5"}, "max_bridge_frames", "must be an integer"),
+    ({"physics": "heavy"}, "physics", "option 'physics' must be an object"),
+], ids=["typo", "bad-method", "physics-type", "int-type", "physics-not-object"])
+def test_bad_options_refused_at_submit(client: TestClient, refs: dict[str, str], options: dict, option: str,
+                                       needle: str) -> None:
+    r = client.post("/api/jobs", json={**refs, "options": options}, headers={"Idempotency-Key": "k-" + option})
+    assert r.status_code == 422, r.text
+    assert r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    assert needle in body["detail"] and "\n" not in body["detail"]
+    assert body["status"] == 422 and body["code"] == "bad_option" and body["option"] == option
+    assert "method" in body["known"] or "cd" in body["known"]
+    assert client.get("/api/jobs").json() == []  # nothing stored
+    # The same key with good options is a fresh job (the rejected request left no trace).
+    ok = client.post("/api/jobs", json={**refs, "options": {"method": "fixed-depth", "physics": {"cd": 0.5}}},
+                     headers={"Idempotency-Key": "k-" + option})
+    assert ok.status_code == 202, ok.text
+    assert client.get(f"/api/jobs/{ok.json()['id']}").json()["options"] == {"method": "fixed-depth",
+                                                                             "physics": {"cd": 0.5}}
+
+
+def test_options_must_be_an_object(client: TestClient, refs: dict[str, str]) -> None:
+    r = client.post("/api/jobs", json={**refs, "options": ["method", "x"]})
+    assert r.status_code == 422 and "options" in r.json()["detail"]
+    assert client.get("/api/jobs").json() == []
+
+
 def test_idempotency_key_q9(client: TestClient, refs: dict[str, str]) -> None:
     h = {"Idempotency-Key": "req-42"}
     a = client.post("/api/jobs", json=refs, headers=h)
     b = client.post("/api/jobs", json=refs, headers=h)
     assert a.status_code == b.status_code == 202 and a.json()["id"] == b.json()["id"]
     assert len(client.get("/api/jobs").json()) == 1
-    c = client.post("/api/jobs", json={**refs, "options": {"method": "fixed_depth"}}, headers=h)
+    c = client.post("/api/jobs", json={**refs, "options": {"method": "fixed-depth"}}, headers=h)
     assert c.status_code == 409
     d = client.post("/api/jobs", json=refs, headers={"Idempotency-Key": "req-43"})
     assert d.json()["id"] != a.json()["id"]
@@ -150,6 +181,23 @@ def test_batch_validation_is_all_or_nothing(client: TestClient, refs: dict[str, 
     assert r.status_code == 422 and "1" * 32 in r.json()["detail"]
     assert client.get("/api/jobs").json() == []
     assert client.post("/api/batches", json={"items": []}).status_code == 422
+
+
+def test_batch_with_one_bad_option_is_refused_whole(client: TestClient, refs: dict[str, str]) -> None:
+    items = [{**refs, "options": {"method": "fixed-depth"}}] * 7 + [{**refs, "options": {"methd": "x"}}] + [refs] * 2
+    r = client.post("/api/batches", json={"items": items})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["detail"].startswith("items[7]: unknown option 'methd'; known: ")
+    assert body["item"] == 7 and body["option"] == "methd" and "method" in body["known"]
+    assert client.get("/api/jobs").json() == []
+    items[7] = {**refs, "options": {"physics": {"cd": "abc"}}}
+    r = client.post("/api/batches", json={"items": items})
+    assert r.status_code == 422 and r.json()["item"] == 7 and r.json()["option"] == "physics.cd"
+    assert client.get("/api/jobs").json() == []
+    items[7] = {**refs, "options": {"physics": {"cd": 0.5}}}
+    r = client.post("/api/batches", json={"items": items})
+    assert r.status_code == 202 and len(r.json()["job_ids"]) == 10
 
 
 def test_batch_500_items_fast(client: TestClient, session_factory: Any, capsys: pytest.CaptureFixture[str]) -> None:
