@@ -36,10 +36,12 @@ class VideoOut(_Out):
 
 
 class VideoTagsIn(BaseModel):
-    """Tags a coach sets; omitted fields are left alone, ``null`` clears."""
+    """Tags a coach sets; omitted fields are left alone, ``null`` clears. ``original_name`` renames the
+    clip (its display name; sanitised like an upload's file name, never ``null`` or blank)."""
 
     model_config = ConfigDict(extra="forbid")
 
+    original_name: str | None = Field(default=None, min_length=1, max_length=1000)
     player: str | None = Field(default=None, max_length=200)
     session_date: dt.date | None = None
     notes: str | None = Field(default=None, max_length=10_000)

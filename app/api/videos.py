@@ -1,4 +1,4 @@
-"""Video routes: streamed upload, list, one, tags, frame JPEGs, delete."""
+"""Video routes: streamed upload, list, one, rename and tags, frame JPEGs, delete."""
 
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def get_video(video_id: str, session: SessionDep) -> VideoOut:
 
 @router.patch("/videos/{video_id}", response_model=VideoOut)
 def patch_video(video_id: str, tags: VideoTagsIn, session: SessionDep) -> VideoOut:
-    """Set the coach's tags: ``player``, ``session_date`` (YYYY-MM-DD), ``notes``."""
+    """Rename (``original_name``) or set the coach's tags: ``player``, ``session_date`` (YYYY-MM-DD), ``notes``."""
     changes = tags.model_dump(exclude_unset=True)
     return VideoOut.model_validate(svc.update_tags(session, video_id=video_id, changes=changes))
 

@@ -188,9 +188,24 @@ def _clean_text(value: str, limit: int, *, single_line: bool) -> str:
 
 
 def update_tags(session: Session, *, video_id: str, changes: dict[str, Any]) -> Video:
-    """Set ``player``, ``session_date`` and/or ``notes`` (keys present in ``changes`` only)."""
+    """Set ``original_name`` (rename), ``player``, ``session_date`` and/or ``notes`` (keys present in
+    ``changes`` only).
+
+    Raises:
+        NotFound: unknown video.
+        Unprocessable: a blank name (or ``null``): a clip always has a name.
+    """
+    name = None
+    if "original_name" in changes:
+        raw = changes["original_name"]
+        if raw is None or not raw.strip(" .\t\r\n"):
+            raise Unprocessable("original_name: a clip needs a name (not blank)")
+        # A typed name, not a path: "Ann 12/3" stays one name (the upload rule keeps a path's last part).
+        name = storage.sanitize_display_name(raw.replace("/", "-").replace("\\", "-"))
     with write_transaction(session):
         video = get_video(session, video_id=video_id)
+        if name is not None:
+            video.original_name = name
         if "player" in changes:
             player = changes["player"]
             video.player = _clean_text(player, MAX_PLAYER_CHARS, single_line=True) or None if player else None

@@ -263,6 +263,25 @@ def test_tags_patch_and_script_name_s2(client: TestClient, tiny_mp4: Path) -> No
     assert client.get("/api/videos", params={"player": "Bob"}).json() == []
 
 
+def test_rename(client: TestClient, tiny_mp4: Path) -> None:
+    vid = upload(client, tiny_mp4.read_bytes(), "IMG_0042.mp4").json()["id"]
+    r = client.patch(f"/api/videos/{vid}", json={"original_name": "  Ann 12/3 free throws\u202e.mp4 "})
+    assert r.status_code == 200, r.text
+    # Trimmed, the bidi override dropped, the slash kept as part of one name (not a path).
+    assert r.json()["original_name"] == "Ann 12-3 free throws.mp4"
+    assert client.get(f"/api/videos/{vid}").json()["original_name"] == "Ann 12-3 free throws.mp4"
+    assert client.patch(f"/api/videos/{vid}", json={"player": "Ann"}).json()["original_name"] == \
+        "Ann 12-3 free throws.mp4"  # other tags leave the name alone
+    for blank in ("", "   ", " . ", None):
+        r = client.patch(f"/api/videos/{vid}", json={"original_name": blank})
+        assert r.status_code == 422, (blank, r.text)
+        assert "name" in r.json()["detail"]
+    assert client.get(f"/api/videos/{vid}").json()["original_name"] == "Ann 12-3 free throws.mp4"
+    long = client.patch(f"/api/videos/{vid}", json={"original_name": "x" * 600 + ".mp4"}).json()["original_name"]
+    assert long.endswith(".mp4") and len(long) <= 255
+    assert client.patch("/api/videos/" + "0" * 32, json={"original_name": "a"}).status_code == 404
+
+
 def test_delete(client: TestClient, settings: Any, tiny_mp4: Path, session_factory: Any) -> None:
     vid = upload(client, tiny_mp4.read_bytes()).json()["id"]
     client.get(f"/api/videos/{vid}/frames/3.jpg")
