@@ -1,6 +1,7 @@
 // Library page: multi-file upload with per-file progress (XMLHttpRequest), then analysis progress by
-// polling GET /api/jobs/{id}; start analysis with a chosen calibration; tag player and session.
-import { authHeaders, el, loadImage, pageData, pollJob, sendJSON, toast, TERMINAL } from "./api.js";
+// polling GET /api/jobs/{id}; start analysis with a chosen calibration; tag player and session; rename a
+// clip (PATCH /api/videos/{id}) or delete it after a confirmation (its queued/running jobs cancelled first).
+import { authHeaders, el, getJSON, loadImage, pageData, pollJob, sendJSON, toast, TERMINAL } from "./api.js";
 
 const data = pageData();
 const list = document.getElementById("upload-list");
@@ -160,6 +161,102 @@ for (const form of document.querySelectorAll("form.tags")) {
     } catch (err) { toast(`Tags not saved: ${err.message}`); }
   });
 }
+// Rename: the name turns into a field; Enter or "Save name" saves, Escape or "Cancel" leaves it.
+function setupRename(row) {
+  const videoId = row.dataset.videoId;
+  const nameEl = row.querySelector(".clip-name");
+  const form = row.querySelector("form.rename-form");
+  const input = form.querySelector("input[name=name]");
+  const button = row.querySelector("button.rename");
+  const open = () => {
+    input.value = nameEl.textContent;
+    nameEl.hidden = true; button.hidden = true; form.hidden = false;
+    input.focus(); input.select();
+  };
+  const close = () => { form.hidden = true; nameEl.hidden = false; button.hidden = false; button.focus(); };
+  button.addEventListener("click", open);
+  form.querySelector("button.cancel-rename").addEventListener("click", close);
+  input.addEventListener("keydown", (ev) => { if (ev.key === "Escape") { ev.preventDefault(); close(); } });
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const name = input.value.trim();
+    if (!name) { toast("A clip needs a name."); input.focus(); return; }
+    try {
+      const video = await sendJSON("PATCH", `/api/videos/${encodeURIComponent(videoId)}`, { original_name: name });
+      nameEl.textContent = video.original_name;
+      close();
+      toast("Clip renamed.");
+    } catch (err) { toast(`Not renamed: ${err.message}`); }
+  });
+}
+
+const deleteDialog = document.getElementById("delete-dialog");
+
+/** Ask in the page's own dialog; resolves true only for the "Delete" button (Escape keeps the clip). */
+function confirmDelete(name, active) {
+  document.getElementById("delete-name").textContent = name;
+  document.getElementById("delete-active").hidden = !active;
+  deleteDialog.returnValue = "";
+  deleteDialog.showModal();
+  document.getElementById("delete-keep").focus(); // the safe answer is the default
+  return new Promise((resolve) => {
+    deleteDialog.addEventListener("close", () => resolve(deleteDialog.returnValue === "delete"), { once: true });
+  });
+}
+
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+/** Cancel the clip's unfinished jobs and wait (bounded) until they stopped: a running job stops at its
+ *  worker's next heartbeat, and the API refuses to delete a clip while a job on it is active (409). */
+async function stopJobs(jobs) {
+  for (const job of jobs) {
+    try { await sendJSON("POST", `/api/jobs/${encodeURIComponent(job.id)}/cancel`, {}); } catch (err) {
+      if (err.status !== 409) throw err; // 409: it finished meanwhile, nothing to cancel
+    }
+  }
+  const deadline = Date.now() + 60_000;
+  for (const job of jobs) {
+    for (;;) {
+      const now = await getJSON(`/api/jobs/${encodeURIComponent(job.id)}`);
+      if (TERMINAL.has(now.state)) break;
+      if (Date.now() > deadline) throw new Error("its analysis did not stop within a minute; try again shortly");
+      await sleep(500);
+    }
+  }
+}
+
+async function deleteClip(row) {
+  const videoId = row.dataset.videoId;
+  const name = row.querySelector(".clip-name").textContent;
+  let active = [];
+  try {
+    const jobs = await getJSON(`/api/jobs?video_id=${encodeURIComponent(videoId)}&limit=1000`);
+    active = jobs.filter((j) => !TERMINAL.has(j.state));
+  } catch (err) { toast(`Cannot delete: ${err.message}`); return; }
+  if (!(await confirmDelete(name, active.length > 0))) return;
+  row.classList.add("deleting");
+  try {
+    if (active.length) {
+      row.querySelector(".job-status").replaceChildren(el("span", { class: "state" }, "cancelling…"));
+      await stopJobs(active);
+    }
+    await sendJSON("DELETE", `/api/videos/${encodeURIComponent(videoId)}`);
+    row.remove();
+    if (!document.querySelector("#clip-rows tr[data-video-id]")) {
+      document.getElementById("clips").before(el("p", { id: "no-clips", class: "muted" }, "No clips yet. Add one above."));
+    }
+    toast(`Deleted “${name}”.`);
+  } catch (err) {
+    row.classList.remove("deleting");
+    toast(`Not deleted: ${err.message}`);
+  }
+}
+
+for (const row of document.querySelectorAll("#clip-rows tr[data-video-id]")) {
+  setupRename(row);
+  row.querySelector("button.delete-clip").addEventListener("click", () => deleteClip(row));
+}
+
 // Thumbnails (first frame) through loadImage so they also load when a token is required.
 for (const img of document.querySelectorAll("img.thumb[data-src]")) {
   loadImage(img.dataset.src).then((loaded) => { img.src = loaded.src; }).catch(() => img.classList.add("missing"));
