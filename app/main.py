@@ -132,14 +132,14 @@ def _include_docs(app: FastAPI) -> None:
     app.mount(DOCS_ASSETS, StaticFiles(directory=assets), name="docs-assets")
     openapi_url = app.openapi_url or "/openapi.json"
     favicon = f"{DOCS_ASSETS}/favicon.png"
-    swagger = get_swagger_ui_html(
+    swagger = bytes(get_swagger_ui_html(
         openapi_url=openapi_url, title=f"{app.title} - API", oauth2_redirect_url=None,
         swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js", swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
         swagger_favicon_url=favicon, swagger_ui_parameters={"validatorUrl": None},
-    ).body.decode("utf-8")
-    redoc = get_redoc_html(openapi_url=openapi_url, title=f"{app.title} - ReDoc", with_google_fonts=False,
-                           redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js", redoc_favicon_url=favicon,
-                           ).body.decode("utf-8")
+    ).body).decode("utf-8")
+    redoc = bytes(get_redoc_html(openapi_url=openapi_url, title=f"{app.title} - ReDoc", with_google_fonts=False,
+                                 redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js", redoc_favicon_url=favicon,
+                                 ).body).decode("utf-8")
     pages = {"/docs": (swagger, _csp_with_inline_hashes(swagger)),
              "/redoc": (redoc, _csp_with_inline_hashes(redoc, inline_styles=True))}
 
