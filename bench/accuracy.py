@@ -27,14 +27,24 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from worker.pipeline import synth, truth_io, validate  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from worker.pipeline import fit, release, synth, truth_io, uncertainty, validate  # noqa: E402
 from worker.pipeline.analyze import (  # noqa: E402
     build_document,
     config_from_options,
     prepare_calibration,
     track_clip,
 )
+from worker.pipeline.errors import PipelineError  # noqa: E402
 from worker.pipeline.physics import release_angles  # noqa: E402
+from worker.pipeline.types import (  # noqa: E402
+    CalibrationInput,
+    CalibrationReport,
+    Flight,
+    Observation,
+    PipelineConfig,
+)
 
 CACHE = ROOT / "bench" / ".cache"
 METHODS = ("fixed-depth", "reprojection")
@@ -76,8 +86,8 @@ def x_end_for(scene_path: Path) -> float:
     return float(scene.get("validation", {}).get("x_end_m", 2.8))
 
 
-def exact_errors(result: dict[str, Any], shots_truth: list[dict[str, Any]], fps: float) -> list[dict]:
-    """Errors against the renderer's exact release state (matched by time within 0.5 s)."""
+def matched_shots(result: dict[str, Any], shots_truth: list[dict[str, Any]]) -> list[tuple[float, dict, dict]]:
+    """(dt, engine shot, truth shot) for each truth shot with an engine shot within 0.5 s (the nearest)."""
     out = []
     for t in shots_truth:
         best = None
@@ -85,9 +95,15 @@ def exact_errors(result: dict[str, Any], shots_truth: list[dict[str, Any]], fps:
             dt = s["release"]["time_s"] - t["release_time_s"]
             if abs(dt) <= 0.5 and (best is None or abs(dt) < abs(best[0])):
                 best = (dt, s)
-        if best is None:
-            continue
-        dt, s = best
+        if best is not None:
+            out.append((best[0], best[1], t))
+    return out
+
+
+def exact_errors(result: dict[str, Any], shots_truth: list[dict[str, Any]], fps: float) -> list[dict]:
+    """Errors against the renderer's exact release state (matched by time within 0.5 s)."""
+    out = []
+    for dt, s, t in matched_shots(result, shots_truth):
         v = np.asarray(t["release_velocity_mps"], dtype=float)
         speed, elev, azim = release_angles(v)
         # Compare at the true release instant: the engine's state propagated there when it gives one.
@@ -100,6 +116,97 @@ def exact_errors(result: dict[str, Any], shots_truth: list[dict[str, Any]], fps:
             "azimuth_deg": abs(s["azimuth_deg"] - azim),
         })
     return out
+
+
+COVERAGE_KEYS = ("speed_mps", "elevation_deg", "azimuth_deg", "position_m")
+SIGMA_SETS = ("reported", "no_focal", "with_focal")
+
+
+def _sigmas(f: fit.ShotFit, report: CalibrationReport, fps: float) -> dict[str, Any]:
+    u = fit.shot_metrics(f, report.pose, [], fps)["uncertainty"]
+    return {k: u[k] for k in COVERAGE_KEYS}
+
+
+def coverage_rows(result: dict[str, Any], shots_truth: list[dict[str, Any]], ci: CalibrationInput,
+                  report: CalibrationReport, config: PipelineConfig) -> list[dict[str, Any]]:
+    """Signed errors and 1-sigma of each matched shot, for the coverage of the reported sigmas.
+
+    Errors are the result document's values against the renderer's exact release state (the same
+    matching and the same comparison as ``exact_errors``). Sigmas: ``reported`` (the document's),
+    ``no_focal`` (the engine's reprojection fit of the shot's own observations, focal length taken as
+    exact) and ``with_focal`` (the same fit widened by uncertainty.with_focal_uncertainty); the two
+    refits repeat the engine's (release found again on the document's observations), so they show
+    the focal term's effect whether or not the engine applies it.
+    """
+    fps = float(result["video"]["fps"])
+    readout = float(config.rolling_shutter_readout_s if config.rolling_shutter_readout_s is not None
+                    else ci.rolling_shutter_readout_s)
+    rows = []
+    for _dt, s, t in matched_shots(result, shots_truth):
+        v = np.asarray(t["release_velocity_mps"], dtype=float)
+        speed, elev, azim = release_angles(v)
+        err = {"speed_mps": s["speed_mps"] - speed, "elevation_deg": s["elevation_deg"] - elev,
+               "azimuth_deg": s["azimuth_deg"] - azim,
+               "position_m": list(np.asarray(s["release"]["position_m"], dtype=float)
+                                  - np.asarray(t["release_position_m"], dtype=float))}
+        row: dict[str, Any] = {"error": err, "reported": {k: s["uncertainty"][k] for k in COVERAGE_KEYS}}
+        obs = tuple(Observation(int(o["frame"]), float(o["time_s"]), float(o["u"]), float(o["v"]),
+                                float("nan") if o.get("radius_px") is None else float(o["radius_px"]),
+                                o.get("source", "detected")) for o in s["observations"])
+        flight = Flight(obs)
+        rel = release.find_release(flight, fps)
+        if rel.frame == s["release"]["frame"]:
+            try:
+                nominal = fit.fit_reprojection(flight, rel, report.pose, config,
+                                               pose_covariance=report.pose_covariance, readout_s=readout)
+                wide = uncertainty.with_focal_uncertainty(flight, rel, report, ci, config, nominal)
+                if "covariance_no_focal" in nominal.extra:   # the engine already applied the term
+                    nominal = replace(nominal, covariance=nominal.extra["covariance_no_focal"])
+                row["no_focal"] = _sigmas(nominal, report, fps)
+                row["with_focal"] = _sigmas(wide, report, fps)
+                row["focal_ms"] = float(wide.extra.get("focal_ms", float("nan")))
+                row["fit_ms"] = float(nominal.extra.get("elapsed_ms", float("nan")))
+                row["refit_speed_diff_mps"] = abs(float(np.linalg.norm(nominal.v0_mps)) - s["speed_mps"])
+            except PipelineError:
+                pass
+        rows.append(row)
+    return rows
+
+
+def _z_values(rows: list[dict[str, Any]], key: str, which: str) -> np.ndarray:
+    z = []
+    for r in rows:
+        sig = r.get(which, {}).get(key)
+        if sig is None:
+            continue
+        e = r["error"][key]
+        if key == "position_m":
+            z.extend(ei / si for ei, si in zip(e, sig, strict=True) if si)
+        elif sig:
+            z.append(e / sig)
+    return np.abs(np.asarray(z, dtype=float))
+
+
+def print_coverage(rows: list[dict[str, Any]], focal_note: str) -> None:
+    print("\n## Coverage of the reported 1-sigma (reprojection, against the exact release state)\n")
+    print(f"z = error / sigma per shot (release position: per axis). Ideal: 68 % within 1 sigma, 95 % within "
+          f"2, median |z| 0.67. {focal_note}\n")
+    print("| quantity | sigmas | N | within 1 sigma | within 2 sigma | median abs(z) | median sigma |")
+    print("|---|---|---|---|---|---|---|")
+    for key in COVERAGE_KEYS:
+        for which in SIGMA_SETS:
+            z = _z_values(rows, key, which)
+            sig = [v for r in rows for v in np.atleast_1d(r.get(which, {}).get(key) or []) if v is not None]
+            if z.size == 0:
+                continue
+            print(f"| {key} | {which} | {z.size} | {100 * np.mean(z <= 1):.0f} % | {100 * np.mean(z <= 2):.0f} % | "
+                  f"{np.median(z):.2f} | {np.median(sig):.4f} |")
+    ms = [r["focal_ms"] for r in rows if "focal_ms" in r]
+    fit_ms = [r["fit_ms"] for r in rows if "fit_ms" in r]
+    if ms:
+        print(f"\nfocal term: {np.median(ms):.1f} ms a shot (median; max {np.max(ms):.1f}), the fit itself "
+              f"{np.median(fit_ms):.1f} ms; {len(ms)} of {len(rows)} shots refitted "
+              f"(refit vs document speed within {max(r.get('refit_speed_diff_mps', 0) for r in rows):.4f} m/s)")
 
 
 def run_scene(scene_path: str, gt_fit: str = "free") -> dict[str, Any]:
@@ -129,6 +236,11 @@ def run_scene(scene_path: str, gt_fit: str = "free") -> dict[str, Any]:
         out[method] = {"validation": val, "fit_s": time.perf_counter() - t2, "n_shots": len(result["shots"]),
                        "exact": exact_errors(result, shots_truth, result["video"]["fps"]),
                        "fps": result["video"]["fps"]}
+        if method == "reprojection":
+            out[method]["coverage"] = coverage_rows(result, shots_truth, ci, report, config_from_options({}))
+            out["focal"] = {"sigma_rel": report.focal_sigma_rel, "source": report.focal_source,
+                            "true_rel_error": float(json.loads(path.read_text()).get("calibration", {})
+                                                    .get("intrinsics_rel_error", 0.0))}
     return out
 
 
@@ -201,6 +313,10 @@ def main() -> int:
             vals = np.array([e[key] for e in rows]) if rows else np.array([np.nan])
             cells.append(f"{np.median(vals):.3f} / {np.mean(vals):.3f} / {np.max(vals):.3f}")
         print(f"| {method} | " + " | ".join(cells) + " |")
+    cov_rows = [row for r in results for row in r["reprojection"]["coverage"]]
+    focal = ", ".join(f"{r['scene']} fx {100 * r['focal']['true_rel_error']:+.1f} % "
+                      f"(sigma {100 * r['focal']['sigma_rel']:.0f} % {r['focal']['source']})" for r in results)
+    print_coverage(cov_rows, f"Focal lengths written in the calibrations vs the truth: {focal}.")
     render = sum(r["render_s"] for r in results)
     tracking = sum(r["track_s"] for r in results)
     fitting = sum(r[m]["fit_s"] for r in results for m in METHODS)

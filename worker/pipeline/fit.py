@@ -74,7 +74,20 @@ LIFT_PRIOR_SIGMA = 0.1
 READOUT_PRIOR_SIGMA_S = 0.02
 # Weak prior on a constant bias of the detector's radius (px) when it is fitted.
 RADIUS_BIAS_PRIOR_PX = 0.3
+# 1-sigma of a constant bias of the detector's radius (px) that the fit does NOT estimate: its effect
+# on the state is added to the covariance (a "consider" term; the estimate is unchanged). Fitted on
+# the 30 benchmark shots (bench/accuracy.py) the classic detector's radius is biased by -0.09 to -0.40
+# px (median -0.17) whether the ball is 15 or 45 px: an edge effect (blur, the blob threshold) that is
+# the same in every frame, so the frame-to-frame noise the covariance is built on cannot show it,
+# and through the size cue it moves the depth (0.5 % in the court scenes: 4 cm of release position
+# and +0.03 m/s of speed beyond their 1-sigma). docs/method.md, "How honest the 1-sigma are".
+RADIUS_BIAS_CONSIDER_PX = 0.25
 MIN_POINTS = 5
+# 1-sigma (s) of a release time the release finder could not time (its time_sigma_s is NaN: the track
+# starts in free flight, or the wrist alone placed it): the same 30 ms as a fading push timed from the
+# ball (release.FADING_TIME_SIGMA_S, PHYSICS.md: 15-45 ms). Taken as 0 it made the state AT release
+# look exact: on the benchmark two such shots were 2.5 and 35 sigma off in speed.
+UNKNOWN_RELEASE_TIME_SIGMA_S = 0.03
 # Vertices of the polygon that stands for the ball's outline in the image model (a multiple of 4).
 # The polygon's centroid converges as 1/V^2: 24 vertices are within 0.01 px of the exact outline.
 OUTLINE_VERTICES = 24
@@ -467,7 +480,8 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
         use_radius: use the apparent radius as an observation.
         release_time_sigma_s: 1-sigma of the release time; its effect on the state at the release
             instant is added to the covariance (default: ``release.time_sigma_s`` when the Release
-            carries one, as release.KinematicRelease does, else 0).
+            carries one, as release.KinematicRelease does, else 0; a NaN one, a release the finder
+            could not time, counts as UNKNOWN_RELEASE_TIME_SIGMA_S).
         pose_covariance: optional (6, 6) covariance of the camera's (rvec, tvec)
             (CalibrationReport.pose_covariance); propagated linearly into the state's covariance, so
             the uncertainty includes the calibration's.
@@ -579,7 +593,11 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
 
     sig_t = release_time_sigma_s
     if sig_t is None:
-        sig_t = float(getattr(release, "time_sigma_s", 0.0) or 0.0)
+        sig_t = float(getattr(release, "time_sigma_s", 0.0))
+    if not math.isfinite(sig_t):
+        # The release finder could not time it (no hand phase in the track: the release lies before
+        # the first tracked sample, by an amount the ball cannot tell): unknown is not exact.
+        sig_t = UNKNOWN_RELEASE_TIME_SIGMA_S
     lift_k = float(x[model.i_lift]) if fit_lift else 0.0
     if sig_t and math.isfinite(sig_t) and sig_t > 0:
         # The state is reported AT the release time: an error dt there moves it along the flight.
@@ -590,6 +608,18 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
     if pose_covariance is not None and np.all(np.isfinite(pose_covariance)):
         cov_pose = _pose_term(model, x, Jw, w, pose, np.asarray(pose_covariance, dtype=np.float64))[:6, :6]
         cov = cov + cov_pose
+    cov_rbias = np.zeros((6, 6))
+    if not model.fit_rbias and np.any(model.r_mask) and RADIUS_BIAS_CONSIDER_PX > 0:
+        # d(residual)/d(bias): 1 / sigma_r on the radius rows (they follow the 2N centre rows)
+        col = np.zeros(m)
+        n_uv = 2 * obs.times.size
+        col[n_uv:n_uv + int(np.sum(model.r_mask))] = 1.0 / sigma_r
+        try:
+            a = -np.linalg.solve(Jw.T @ Jw, Jw.T @ (w * col))
+            cov_rbias = RADIUS_BIAS_CONSIDER_PX**2 * np.outer(a[:6], a[:6])
+            cov = cov + cov_rbias
+        except np.linalg.LinAlgError:
+            pass
 
     uv_m, r_m = model.predict(x[None, :])
     e_uv = uv_m[0] - obs.uv
@@ -621,7 +651,7 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
     extra = {
         "sigma_uv_px": sigma_uv, "sigma_r_px": sigma_r, "lift_linear_per_s": lift_k,
         "lift_mps2": lift_k * float(np.linalg.norm(v0)), "lift_fitted": fit_lift,
-        "covariance_pose": cov_pose, "silhouette": silhouette, "use_radius": use_radius,
+        "covariance_pose": cov_pose, "covariance_radius_bias": cov_rbias, "silhouette": silhouette, "use_radius": use_radius,
         "release_time_sigma_s": float(sig_t or 0.0), "covariance_fit_only": cov_fit_only,
         "readout_s": float(readout_s),
         "residuals_px": e_uv, "radius_residuals_px": e_r, "frames": obs.frames,
@@ -647,7 +677,8 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
 
 
 def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: CameraPose,
-                    max_iter: int = 5, step_tol: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+                    max_iter: int = 2, step_tol: float = 0.01, info: dict | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """The release state of a reprojection fit solved again through another camera.
 
     The same problem as the nominal fit's last solve (the same observations after any impact cut,
@@ -662,6 +693,8 @@ def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: Ca
         pose: the other camera.
         max_iter: Gauss-Newton steps at most.
         step_tol: stop when a step is below this fraction of the move from the nominal state.
+        info: when given, filled with ``steps`` (Gauss-Newton steps taken) and ``evaluations``
+            (residual evaluations, each one integration of the flight).
 
     Returns:
         p0 (3,) m and v0 (3,) m/s at ``nominal.release_time_s``.
@@ -692,6 +725,7 @@ def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: Ca
     # solution the new optimum is a short, smooth move, and each step cuts its error about tenfold
     # (2 to 3 steps leave under 1 % of the move), where the trust region's cautious first steps took
     # 20 to 30 evaluations.
+    steps, evaluations = 0, 1
     with np.errstate(over="ignore", invalid="ignore"):
         res = model.fun(x)
         c = cost(res)
@@ -704,6 +738,7 @@ def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: Ca
                 raise FitError(f"the refit's Jacobian is singular: {exc}") from None
             for _half in range(6):
                 res_new = model.fun(x + dx)
+                evaluations += 1
                 c_new = cost(res_new)
                 if c_new <= c or not np.isfinite(c):
                     break
@@ -711,8 +746,11 @@ def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: Ca
             else:
                 break           # no step lowers the cost: at the optimum (or stuck)
             x, res, c = x + dx, res_new, c_new
+            steps += 1
             if float(np.max(np.abs(dx[:6]))) <= step_tol * max(float(np.max(np.abs((x - x0)[:6]))), 1e-9):
                 break
+    if info is not None:
+        info.update(steps=steps, evaluations=evaluations)
     if not np.all(np.isfinite(x)):
         raise FitError("the refit through the other camera did not converge")
     p0, v0 = x[:3].copy(), x[3:6].copy()

@@ -43,7 +43,7 @@ MIN_FOCAL_SIGMA_REL = 1e-4
 
 
 def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: CalibrationInput,
-               nominal: ShotFit, sigma_rel: float | None = None) -> np.ndarray | None:
+               nominal: ShotFit, sigma_rel: float | None = None, info: dict | None = None) -> np.ndarray | None:
     """Covariance (6, 6) of (p0, v0) due to the focal length's uncertainty, or None.
 
     Args:
@@ -52,6 +52,7 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
         ci: the parsed calibration it was solved from.
         nominal: the reprojection fit through ``report.pose``.
         sigma_rel: the focal length's relative 1-sigma (default ``report.focal_sigma_rel``).
+        info: when given, filled with ``steps`` and ``evaluations`` of the two refits (summed).
 
     Returns:
         d d^T with d = (x(+s) - x(-s)) / 2, x = (p0, v0) refitted through the calibration re-solved at
@@ -62,14 +63,19 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
     if not math.isfinite(s) or s < MIN_FOCAL_SIGMA_REL or nominal.method != "reprojection":
         return None
     states = []
+    steps = evaluations = 0
     try:
         for sign in (1.0, -1.0):
             rep = calibration.solve_with_focal_scale(ci, 1.0 + sign * s, report)
-            p0, v0 = fit.refit_with_pose(nominal, flight, release, rep.pose)
+            one: dict = {}
+            p0, v0 = fit.refit_with_pose(nominal, flight, release, rep.pose, info=one)
+            steps, evaluations = steps + one["steps"], evaluations + one["evaluations"]
             states.append(np.concatenate([p0, v0]))
     except (PipelineError, np.linalg.LinAlgError, ValueError) as exc:
         log.info("focal-length term not computed: %s", exc)
         return None
+    if info is not None:
+        info.update(steps=steps, evaluations=evaluations)
     d = 0.5 * (states[0] - states[1])
     if not np.all(np.isfinite(d)):
         return None
@@ -91,7 +97,9 @@ def with_focal_uncertainty(flight: Flight, release: Release, report: Calibration
     Returns:
         A new ShotFit: the same state, ``covariance`` + the focal term; ``extra`` gains
         ``covariance_focal`` (6, 6), ``covariance_no_focal`` (the nominal covariance),
-        ``focal_sigma_rel``, ``focal_source`` and ``focal_ms`` (the term's cost). A shot whose term
+        ``focal_sigma_rel``, ``focal_source``, ``focal_ms`` (the term's cost), ``focal_steps`` and
+        ``focal_evaluations`` (the two refits' Gauss-Newton steps and flight integrations, each
+        step also one Jacobian of one batched integration). A shot whose term
         cannot be computed is returned unchanged with a warning.
     """
     del config
@@ -102,11 +110,13 @@ def with_focal_uncertainty(flight: Flight, release: Release, report: Calibration
     if s < MIN_FOCAL_SIGMA_REL:
         return nominal
     t0 = time.perf_counter()
-    term = focal_term(flight, release, report, ci, nominal, s)
+    work: dict = {}
+    term = focal_term(flight, release, report, ci, nominal, s, info=work)
     ms = (time.perf_counter() - t0) * 1e3
     extra = dict(nominal.extra)
     extra.update(focal_sigma_rel=s, focal_source=getattr(report, "focal_source", "unknown"), focal_ms=ms,
-                 covariance_no_focal=cov)
+                 covariance_no_focal=cov, focal_steps=work.get("steps", 0),
+                 focal_evaluations=work.get("evaluations", 0))
     if term is None:
         return replace(nominal, extra=extra, warnings=nominal.warnings + (
             f"the focal length's uncertainty (+/-{100 * s:.0f} %) could not be propagated: the "
