@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -180,13 +181,18 @@ def test_too_few_points_is_a_fit_error() -> None:
                              geom.pose, CONFIG)
 
 
+def _statistical(f: fit.ShotFit) -> fit.ShotFit:
+    """The fit with only the noise's part of its covariance (the radius-bias consider term removed)."""
+    return replace(f, covariance=f.covariance - f.extra["covariance_radius_bias"])
+
+
 def test_uncertainty_shrinks_with_noise_and_matches_the_scatter() -> None:
     """1-sigma from the Jacobian: smaller at lower noise, and close to the scatter over noise seeds."""
     geom = fh.court_geometry()
     sig_by_noise = {}
     for noise in (0.5, 2.0):
         shot = fh.make_shot(geom, np.random.default_rng(1), noise_px=noise, noise_r_px=0.3 * noise)
-        f = fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG)
+        f = _statistical(fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG))
         m = fit.shot_metrics(f, geom.pose, [o.frame for o in shot.flight.observations], geom.fps)
         sig_by_noise[noise] = m["uncertainty"]
     for key in ("speed_mps", "elevation_deg", "azimuth_deg"):
@@ -195,7 +201,7 @@ def test_uncertainty_shrinks_with_noise_and_matches_the_scatter() -> None:
     speeds, elevs, azims, sig = [], [], [], []
     for seed in range(16):
         shot = fh.make_shot(geom, np.random.default_rng(100 + seed), noise_px=1.0, release_phase=0.4)
-        f = fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG)
+        f = _statistical(fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG))
         s, e, a = physics.release_angles(f.v0_mps)
         speeds.append(s), elevs.append(e), azims.append(a)
         m = fit.shot_metrics(f, geom.pose, [o.frame for o in shot.flight.observations], geom.fps)
@@ -364,3 +370,26 @@ def test_a_radius_bias_can_be_fitted() -> None:
     print(f"radius +0.6 px: position error plain {np.mean(e_plain):.3f} m, bias fitted {np.mean(e_bias):.3f} m (bias {np.mean(b_est):.2f} px)")
     assert np.mean(e_bias) < 0.5 * np.mean(e_plain)
     assert 0.3 < np.mean(b_est) < 0.8
+
+
+def test_a_constant_radius_bias_is_covered_by_the_consider_term() -> None:
+    """A detector whose radius is 0.25 px small in every frame (what the classic detector does on the
+    benchmark): the fit moves the ball away by several of its noise sigmas, but stays within about one
+    sigma once the consider term is counted; the term does not shrink with the noise."""
+    geom = fh.court_geometry()
+    shot = fh.make_shot(geom, np.random.default_rng(4), noise_px=0.3, noise_r_px=0.1)
+    biased = Flight(tuple(replace(o, radius_px=o.radius_px - fit.RADIUS_BIAS_CONSIDER_PX)
+                          for o in shot.flight.observations))
+    f = fit.fit_reprojection(biased, shot.true_release, geom.pose, CONFIG)
+    p_true, _ = fh.true_state_at(shot, shot.true_release.time_s)
+    depth_axis = geom.pose.R[2]
+    err = float((f.p0_m - p_true) @ depth_axis)
+    sd_stat = math.sqrt(float(depth_axis @ f.extra["covariance_fit_only"][:3, :3] @ depth_axis))
+    sd_all = math.sqrt(float(depth_axis @ f.covariance[:3, :3] @ depth_axis))
+    print(f"radius -0.25 px: depth error {err:+.3f} m, noise sigma {sd_stat:.3f} m, with the term {sd_all:.3f} m")
+    assert err > 4 * sd_stat                    # the ball is seen smaller: farther
+    assert abs(err) < 1.5 * sd_all
+    noisy = fit.fit_reprojection(fh.make_shot(geom, np.random.default_rng(4), noise_px=1.2, noise_r_px=0.4).flight,
+                                 shot.true_release, geom.pose, CONFIG)
+    a, b = (np.trace(x.extra["covariance_radius_bias"][:3, :3]) for x in (f, noisy))
+    assert 0.5 < a / b < 2.0
