@@ -6,9 +6,11 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
+# BlazePose for the offline pose backend: fetched (pip download) and converted at install time only
+POSE_MODEL := worker/models/pose_landmark_full.onnx
 export MONOSHOT_DATA_DIR ?= $(CURDIR)/data
 
-.PHONY: run test test-fast bench lint system-deps venv clean
+.PHONY: run test test-fast bench lint system-deps venv clean pose-model
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,6 +23,12 @@ $(TEST_STAMP): pyproject.toml $(STAMP)
 	touch $@
 
 venv: $(STAMP)
+
+pose-model: $(POSE_MODEL)
+
+# Skipped when the file exists; needs the test extras (onnx) for the conversion.
+$(POSE_MODEL): | $(TEST_STAMP)
+	$(VENV)/bin/monoshot models install --pose
 
 # Debian packages the tests need: ffmpeg (the renderer's H.264 encoder) and chromium (browser tests).
 system-deps:
@@ -38,7 +46,7 @@ run: $(STAMP)
 	mkdir -p $(MONOSHOT_DATA_DIR)
 	$(VENV)/bin/monoshot run --host 127.0.0.1 --port 8000
 
-test: system-deps $(TEST_STAMP)
+test: system-deps $(TEST_STAMP) $(POSE_MODEL)
 	$(PY) -m pytest -p no:cacheprovider -q
 
 test-fast: $(TEST_STAMP)

@@ -10,6 +10,7 @@ Pose runs only where it pays: the frames around a flight's candidate release, no
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ log = logging.getLogger(__name__)
 COCO_LEFT_WRIST = 9
 COCO_RIGHT_WRIST = 10
 N_KEYPOINTS = 17
+EXTEND_BACK = 10   # frames of pose before a flight that starts inside the window (see shooter_wrist_track)
 
 
 @dataclass(frozen=True)
@@ -94,44 +96,88 @@ class YoloPoseEstimator:
 
 def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callable[[int], np.ndarray],
                         estimator: PoseEstimator, before: int = 10, after: int = 5,
-                        min_conf: float = 0.3, near_radii: float = 4.0) -> WristTrack | None:
+                        min_conf: float = 0.3, near_radii: float = 4.0,
+                        extend_back: int = EXTEND_BACK, cost: dict[str, float] | None = None
+                        ) -> WristTrack | None:
     """The shooting wrist over frames [candidate - before, candidate + after].
 
     The shooter is the person whose wrist is nearest the ball in the first frames of the window
     (before the flight); the shooting wrist (9 or 10) is the one that holds the ball there.
+
+    When the tracker picked the ball up only as it left the hand (the flight starts inside the
+    window), pose also runs on up to ``extend_back`` frames before the flight's first observation,
+    with the ball's position there extrapolated back from the flight (``release_net.ball_track``):
+    those are the frames where the hand still holds the ball, which both the wrist trigger and the
+    release net need to see. A backend that tracks one person from a first crop (``start_from_ball``,
+    BlazePose) is seeded from the ball in the first frame pose runs on.
 
     Args:
         flight: the tracked ball (for its position per frame).
         candidate_frame: the kinematic release candidate.
         read_frame: frame index -> BGR image (frame-accurate).
         estimator: a pose backend.
+        cost: when given, filled with what pose cost on this shot: ``frames`` (pose runs),
+            ``pose_ms`` (the estimator's time) and ``decode_ms`` (reading the frames).
 
     Returns:
         WristTrack, or None when no person's wrist comes near the ball.
     """
-    ball = {o.frame: (o.u, o.v, o.radius_px) for o in flight.observations}
-    frames = [f for f in range(candidate_frame - before, candidate_frame + after + 1) if f in ball]
+    from .release_net import ball_track
+
+    lo = max(0, candidate_frame - before)
+    first_obs = min((o.frame for o in flight.observations), default=lo)
+    bf, bv = ball_track(flight, first_frame=max(lo, first_obs - extend_back))
+    ball = {int(f): (float(r[0]), float(r[1]), float(r[2])) for f, r in zip(bf, bv, strict=True)}
+    frames = [f for f in range(lo, candidate_frame + after + 1) if f in ball]
     if not frames:
         return None
-    poses = {f: estimator(read_frame(f)) for f in frames}
-    # Choose wrist and person on the first third of the window, when the ball is still held.
-    head = frames[: max(1, len(frames) // 3)]
-    best: tuple[float, int] | None = None
-    for f in head:
+    seed = getattr(estimator, "start_from_ball", None)
+    if callable(seed):
+        # a tracking backend (BlazePose) starts from the ball where its first frame has it
+        seed(ball[frames[0]][:2], ball[frames[0]][2])
+    poses: dict[int, list[PersonPose]] = {}
+    t_decode = t_pose = 0.0
+    for f in frames:
+        t0 = time.perf_counter()
+        img = read_frame(f)
+        t1 = time.perf_counter()
+        poses[f] = estimator(img)
+        t_decode += t1 - t0
+        t_pose += time.perf_counter() - t1
+    if cost is not None:
+        cost.update(frames=len(frames), pose_ms=round(t_pose * 1e3, 1), decode_ms=round(t_decode * 1e3, 1))
+    # The shooting wrist is the one that leaves the ball LAST: on a real shot both hands touch the
+    # ball and the guide hand's wrist can sit closer to its centre while it is held, but the guide
+    # hand comes off first and the shooting hand pushes the ball until the release. For each wrist:
+    # the frame where it is first seen beyond ``near_radii`` after having been near; the later one
+    # wins, ties (both leave in the same frame) go to the one nearer the ball in the frame before.
+    def dist_r(f: int, k: int) -> float:
         bu, bv, br = ball[f]
-        # A hand that holds the ball has its wrist within a few ball radii of the ball's centre.
-        reach = near_radii * (br if np.isfinite(br) else 10.0)
-        for person in poses[f]:
-            for k in (COCO_LEFT_WRIST, COCO_RIGHT_WRIST):
-                x, y, c = person.keypoints[k]
-                if c < min_conf:
-                    continue
-                d = float(np.hypot(x - bu, y - bv))
-                if d <= reach and (best is None or d < best[0]):
-                    best = (d, k)
+        r = br if np.isfinite(br) and br > 0 else 10.0
+        ds = [float(np.hypot(p.keypoints[k, 0] - bu, p.keypoints[k, 1] - bv)) / r for p in poses[f]
+              if p.keypoints[k, 2] >= min_conf]
+        return min(ds) if ds else float("nan")
+
+    best: tuple[int, float, int] | None = None     # (leave frame, -distance before it, keypoint)
+    for k in (COCO_LEFT_WRIST, COCO_RIGHT_WRIST):
+        leave, last_near, last_d = None, None, float("nan")
+        for f in frames:
+            d = dist_r(f, k)
+            if not np.isfinite(d):
+                continue
+            if d <= near_radii:
+                last_near, last_d = f, d
+            elif last_near is not None:
+                leave = f
+                break
+        if last_near is None:
+            continue
+        key = (leave if leave is not None else frames[-1] + 1, -last_d, k)
+        if best is None or key[:2] > best[:2]:
+            best = key
     if best is None:
         return None
-    k = best[1]
+    k = best[2]
     out_f, out_uv, out_c = [], [], []
     for f in frames:
         bu, bv, _ = ball[f]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from pathlib import Path
 
 import cv2
@@ -35,6 +36,8 @@ BODY_SIDE_R = 24.0      # first crop side, ball radii (a 2.9 m square for a 0.12
 BODY_DROP_R = 7.0       # first crop centre below the ball centre, ball radii
 ROI_MARGIN = 1.35       # crop side = margin x the larger side of the visible landmarks' box
 MIN_VISIBILITY = 0.5
+MIN_PRESENCE = 0.5
+SEED_REFINES = 3        # re-crops from the landmarks on the first frame after a seed crop
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "pose_landmark_full.onnx"
 
 # COCO keypoint index -> BlazePose landmark index
@@ -65,6 +68,9 @@ class BlazePoseEstimator:
                              "'monoshot models install --pose'")
         self.path = path
         self.roi: tuple[float, float, float] | None = None   # centre u, centre v, side (pixels)
+        self._seeded = False    # the crop is a guess (from the ball), not yet a tracked person
+        self.calls = 0          # landmark model runs (a cost counter: see seconds)
+        self.seconds = 0.0      # time spent in landmarks(), crop and model
 
     def set_roi(self, centre_uv: tuple[float, float], side_px: float) -> None:
         """The square crop (image pixels) for the next frame."""
@@ -74,6 +80,7 @@ class BlazePoseEstimator:
         """First crop of a shot from the ball the shooter holds (see the module docstring)."""
         r = radius_px if math.isfinite(radius_px) and radius_px > 0 else 10.0
         self.set_roi((ball_uv[0], ball_uv[1] + BODY_DROP_R * r), BODY_SIDE_R * r)
+        self._seeded = True
 
     def landmarks(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, float]:
         """BlazePose's 33 landmarks in image pixels for the current crop.
@@ -81,9 +88,11 @@ class BlazePoseEstimator:
         Returns:
             (float64 (33, 3): u, v, visibility in [0, 1]; presence score in [0, 1]).
         """
+        t0 = time.perf_counter()
         if self.roi is None:
             h, w = frame_bgr.shape[:2]
             self.set_roi((w / 2.0, h / 2.0), float(max(w, h)))
+            self._seeded = True
         cu, cv, side = self.roi  # type: ignore[misc]
         s = side / INPUT_PX
         m = np.array([[s, 0.0, cu - s * INPUT_PX / 2.0], [0.0, s, cv - s * INPUT_PX / 2.0]])
@@ -96,15 +105,34 @@ class BlazePoseEstimator:
         out[:, 0] = cu + (lm[:, 0] - INPUT_PX / 2.0) * s
         out[:, 1] = cv + (lm[:, 1] - INPUT_PX / 2.0) * s
         out[:, 2] = _sigmoid(lm[:, 3])
+        self.calls += 1
+        self.seconds += time.perf_counter() - t0
         return out, float(np.asarray(presence).reshape(-1)[0])
+
+    def _follow(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Next crop = the box of the visible landmarks with a margin; returns the box (None: too few)."""
+        vis = pts[:, 2] >= MIN_VISIBILITY
+        if int(np.sum(vis)) < 4:
+            return None
+        lo, hi = pts[vis, :2].min(axis=0), pts[vis, :2].max(axis=0)
+        self.set_roi(((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0), ROI_MARGIN * float(max(hi - lo)))
+        return lo, hi
 
     def __call__(self, frame_bgr: np.ndarray) -> list[PersonPose]:
         pts, presence = self.landmarks(frame_bgr)
-        vis = pts[:, 2] >= MIN_VISIBILITY
-        if presence < 0.5 or int(np.sum(vis)) < 4:
+        # A seed crop (from the ball) rarely frames the whole body: the model then still places its
+        # landmarks on the person but doubts its presence. Re-crop from those landmarks and run again
+        # on the same frame, as MediaPipe's own detector-then-landmarks loop does on its first frame.
+        tries = SEED_REFINES if self._seeded else 0
+        while presence < MIN_PRESENCE and tries > 0 and self._follow(pts) is not None:
+            pts, presence = self.landmarks(frame_bgr)
+            tries -= 1
+        if presence < MIN_PRESENCE:
             return []
-        lo, hi = pts[vis, :2].min(axis=0), pts[vis, :2].max(axis=0)
-        # follow the person: the next crop is the box of what was seen, with a margin
-        self.set_roi(((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0), ROI_MARGIN * float(max(hi - lo)))
+        box = self._follow(pts)
+        if box is None:
+            return []
+        self._seeded = False
+        lo, hi = box
         kp = pts[list(COCO_FROM_BLAZEPOSE)]
         return [PersonPose(box=np.array([lo[0], lo[1], hi[0], hi[1]]), score=presence, keypoints=kp)]

@@ -51,6 +51,7 @@ TRUST_GAP = 30           # kinematic and wrist candidates up to this many frames
 STEP_MIN = 0.3           # a step below this is "unsure": the fallback stands (validation: 0.3 keeps the worst error at 2 frames)
 LOW_BEFORE = 0.35        # mean score before the step must be below this...
 HIGH_AFTER = 0.65        # ...and after it above this, or the net is unsure
+HAND_REACH_R = 3.25      # a wrist farther than this (ball radii) from the ball's centre is not holding it
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "release_net.onnx"
 
 
@@ -212,7 +213,7 @@ def _interp_track(frames: np.ndarray, values: np.ndarray, f: int) -> np.ndarray 
     return np.array([np.interp(f, frames, values[:, c]) for c in range(values.shape[1])])
 
 
-def _ball_track(flight: Flight, first_frame: int, fit_samples: int = 6) -> tuple[np.ndarray, np.ndarray]:
+def ball_track(flight: Flight, first_frame: int, fit_samples: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Ball (u, v, radius_px) per frame from the flight, extended back to ``first_frame``.
 
     When the tracker picked the ball up only at (or after) the release, the frames before its first
@@ -254,7 +255,7 @@ def window_scores(flight: Flight, wrist: WristTrack, read_frame: Callable[[int],
     Returns:
         (frames int (M,), scores float64 (M,)).
     """
-    bf, bv = _ball_track(flight, first_frame=centre_frame - before)
+    bf, bv = ball_track(flight, first_frame=centre_frame - before)
     wf = np.asarray(wrist.frames, dtype=np.int64).reshape(-1)
     wuv = np.asarray(wrist.uv, dtype=np.float64).reshape(-1, 2)
     wc = np.asarray(wrist.conf, dtype=np.float64).reshape(-1)
@@ -280,6 +281,50 @@ def window_scores(flight: Flight, wrist: WristTrack, read_frame: Callable[[int],
     if not frames:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     return np.asarray(frames, dtype=np.int64), net.scores(to_input(np.stack(patches)))
+
+
+def reach_frame(flight: Flight, wrist: WristTrack | None, reach_r: float = HAND_REACH_R,
+                min_conf: float = 0.3) -> int | None:
+    """The first frame the ball has surely left the hand: the wrist beyond the hand's reach.
+
+    A hand holds the ball with its fingertips on the ball's surface, so its wrist is at most one ball
+    radius plus a hand's length from the ball's centre: a large adult hand (wrist to fingertips, 20.5
+    cm, 95th percentile) is 1.72 radii of a size 7 ball (11.9 cm), so 2.72 radii; ``reach_r`` = 3.25
+    adds half a radius for the pose model's and the ball's position errors. The first of 2
+    consecutive frames with the wrist beyond ``reach_r`` ball radii, after a frame with it within
+    reach, is a frame the ball is already free in: an upper bound on the release. (The study's
+    trigger, 2 radii in ``release.find_release``, fires while a real hand still pushes: a real wrist
+    sits 1.5 to 3 radii from the centre while holding; on the real clips 2.4 and 2.8 to 3.0 radii in
+    the last held frame, 3.5 and 4.5 to 4.8 in the first free one, docs/release-model.md.) The ball
+    before the flight's first observation is extrapolated (at most ``WINDOW_BEFORE`` frames,
+    :func:`ball_track`).
+
+    Returns:
+        The frame, or None (no wrist, never within reach, or never beyond it twice in a row).
+    """
+    if wrist is None or len(flight.observations) == 0:
+        return None
+    wf = np.asarray(wrist.frames, dtype=np.int64).reshape(-1)
+    wuv = np.asarray(wrist.uv, dtype=np.float64).reshape(-1, 2)
+    wc = np.asarray(wrist.conf, dtype=np.float64).reshape(-1)
+    if wf.size == 0:
+        return None
+    first_obs = min(o.frame for o in flight.observations)
+    bf, bv = ball_track(flight, first_frame=max(int(wf.min()), first_obs - WINDOW_BEFORE))
+    ball = {int(f): b for f, b in zip(bf, bv, strict=True)}
+    far: dict[int, bool] = {}
+    for f, p, c in zip(wf, wuv, wc, strict=True):
+        b = ball.get(int(f))
+        if b is None or c < min_conf or not np.all(np.isfinite(p)) or not np.all(np.isfinite(b)):
+            continue
+        far[int(f)] = float(np.hypot(p[0] - b[0], p[1] - b[1])) > reach_r * float(b[2])
+    seen_near = False
+    for f in sorted(far):
+        if not far[f]:
+            seen_near = True
+        elif seen_near and far.get(f + 1, False):
+            return f
+    return None
 
 
 def is_sharp(rel: Release) -> bool:
@@ -350,30 +395,44 @@ def refine_release(flight: Flight, candidate: Release, wrist: WristTrack | None,
     res = score_step(frames, scores)
     log.debug("release net over frames %d-%d: step %.2f at %s (before %.2f, after %.2f)", lo, hi,
               res.step, res.frame, res.low_before, res.high_after)
-    if not res.sure or res.frame is None:
-        return stand
     obs = flight.observations
     if fps is None:
         ft = np.array([o.frame for o in obs], dtype=np.float64)
         tt = np.array([o.time_s for o in obs])
         fps = float((ft[-1] - ft[0]) / (tt[-1] - tt[0])) if len(obs) > 1 and tt[-1] > tt[0] else 60.0
-    k = int(np.nonzero(frames == res.frame)[0][0])
-    s0, s1 = float(scores[k - 1]), float(scores[k])
-    frac = min(1.0, max(0.0, (0.5 - s0) / max(s1 - s0, 1e-9)))
+    out = stand
+    if res.sure and res.frame is not None:
+        k = int(np.nonzero(frames == res.frame)[0][0])
+        s0, s1 = float(scores[k - 1]), float(scores[k])
+        frac = min(1.0, max(0.0, (0.5 - s0) / max(s1 - s0, 1e-9)))
+        out = _release_at(flight, stand, res.frame, fps, frac,
+                          float(round(max(stand.confidence, min(0.9, res.step)), 3)), stand.method + "+net")
+    # Rule 4: the ball is free once the wrist is beyond the hand's reach: a later answer (the net's
+    # or the fallback's) is late (on real hands the net lags by 1 to 3 frames, docs/release-model.md).
+    bound = reach_frame(flight, wrist)
+    log.debug("wrist beyond reach from frame %s; release so far %d (%s)", bound, out.frame, out.method)
+    if bound is not None and out.frame > bound:
+        out = _release_at(flight, out, bound, fps, 0.5, out.confidence, out.method + "+reach")
+    return out
+
+
+def _release_at(flight: Flight, base: Release, frame: int, fps: float, frac: float, confidence: float,
+                method: str) -> Release:
+    """``base`` moved to ``frame``: the release time ``(1 - frac)`` of a frame before that frame
+    (on the flight's own time base), good to about half a frame; the frame snaps to the first
+    observation at or after it."""
+    obs = flight.observations
     # time of a frame on the flight's own time base (its first observation anchors it)
-    t_frame = obs[0].time_s + (res.frame - obs[0].frame) / fps
+    t_frame = obs[0].time_s + (frame - obs[0].frame) / fps
     time_s = t_frame - (1.0 - frac) / fps
-    first = next((i for i, o in enumerate(obs) if o.frame >= res.frame), len(obs) - 1)
-    base = stand
-    conf = float(round(max(base.confidence, min(0.9, res.step)), 3))
-    method = base.method + "+net"
+    first = next((i for i, o in enumerate(obs) if o.frame >= frame), len(obs) - 1)
     if hasattr(base, "time_sigma_s"):
         # keep the candidate's dataclass (KinematicRelease) so the fit's timing covariance still has
         # a value: the net's frame is good to about half a frame
         kw: dict[str, Any] = {"time_sigma_s": 0.5 / fps}
-        return replace(base, frame=int(obs[first].frame), time_s=float(time_s), confidence=conf,
+        return replace(base, frame=int(obs[first].frame), time_s=float(time_s), confidence=confidence,
                        method=method, first_flight_index=first, **kw)
-    return Release(frame=int(obs[first].frame), time_s=float(time_s), confidence=conf, method=method,
+    return Release(frame=int(obs[first].frame), time_s=float(time_s), confidence=confidence, method=method,
                    first_flight_index=first)
 
 

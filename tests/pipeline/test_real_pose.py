@@ -1,0 +1,148 @@
+"""The full hybrid release (kinematic + wrist trigger + ReleaseRelationNet + the hand-reach bound) with
+the offline BlazePose backend, end to end on the two real phone clips.
+
+``analyze_video`` runs exactly as ``monoshot analyze --pose-model blazepose`` does. The clips live in
+``../shared/real`` (never committed) and the pose model is installed by ``monoshot models install
+--pose`` (``make test`` does it); without either every test here is skipped with that reason.
+
+What is asserted (facts, not tuned to pass; docs/release-model.md):
+
+- the release frame within the tolerance of the frame a person judged on the frames (the first
+  frame with a visible gap between fingertips and ball: indoor 4, 2 frames at 60 fps; outdoor 97,
+  1 frame at 30 fps: the same table as tests/pipeline/test_real_clips.py);
+- the shooting wrist is tracked around the release, and it is within a hand's reach of the ball
+  (3.25 ball radii from its centre: 1 radius plus a large adult hand of 1.72 radii, plus half a
+  radius for pose and ball errors: ``release_net.HAND_REACH_R``, restated here)
+  in the frame before the release and beyond it from the frame after the release on. The ball where
+  the tracker has no observation (the indoor tracker picks the ball up as it leaves the hand) is a
+  parabola through the flight's first observations, computed here independently of the engine;
+- the cost of pose per shot is in the result document.
+
+The outdoor ball (dark against the sky) is not tracked by the shipped detector through the release
+yet (a reported release frame is an observed frame: a track that starts at frame 100 cannot report 97):
+its tests are strict xfails until it is (they then fail loudly and become plain tests).
+``bench/pose_real.py --diagnose`` shows the pose and release half on that clip with a diagnostic
+colour gate (not the engine as shipped).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+REAL = ROOT.parent / "shared" / "real"
+CALIB = ROOT / "bench" / "real_calibrations"
+MODEL = ROOT / "worker" / "models" / "pose_landmark_full.onnx"
+INDOOR = "freethrow-indoor-side-1080p60.mp4"
+OUTDOOR = "freethrow-outdoor-side-480p30.mp4"
+#: first free-flight frame judged on the frames, and the tolerance (frames)
+RELEASE_BY_EYE = {INDOOR: (4, 2), OUTDOOR: (97, 1)}
+HAND_REACH_R = 3.25
+
+pytestmark = [
+    pytest.mark.skipif(not REAL.is_dir(), reason=f"real clips not available: {REAL} does not exist "
+                       "(they are never committed; see docs/real-footage.md)"),
+    pytest.mark.skipif(not MODEL.is_file(), reason=f"pose model not installed: {MODEL} is missing "
+                       "(run 'monoshot models install --pose'; 'make test' does)"),
+    pytest.mark.slow,
+    pytest.mark.timeout(300),
+]
+
+OUTDOOR_NOT_TRACKED = pytest.mark.xfail(
+    strict=True, reason="known: the shipped detector does not track the backlit outdoor ball through "
+    "the release yet (docs/real-footage.md)")
+CLIPS = [pytest.param(INDOOR, id="indoor"), pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_NOT_TRACKED)]
+
+_cache: dict[str, dict[str, Any]] = {}
+
+
+def _config() -> Any:
+    from worker.pipeline.types import PipelineConfig
+
+    return PipelineConfig(pose_model="blazepose")
+
+
+def _result(name: str) -> dict[str, Any]:
+    """``monoshot analyze --pose-model blazepose`` on one clip."""
+    clip = REAL / name
+    if not clip.is_file():
+        pytest.skip(f"real clip {clip} is missing")
+    if name not in _cache:
+        from worker.pipeline.analyze import analyze_video
+
+        _cache[name] = analyze_video(clip, str(CALIB / (Path(name).stem + ".json")), _config())
+    return _cache[name]
+
+
+def _the_shot(doc: dict[str, Any], name: str) -> dict[str, Any]:
+    assert len(doc["shots"]) == 1, (f"{name}: expected exactly one shot, the engine found "
+                                    f"{len(doc['shots'])}; warnings: {doc['warnings']}")
+    return doc["shots"][0]
+
+
+def _ball_at(shot: dict[str, Any], frames: list[int]) -> dict[int, tuple[float, float, float]]:
+    """Ball centre and radius (pixels) per frame: the track (interpolated over bridged frames, radius
+    the track's median where a sample has none), and before its first frame a parabola through its
+    first six samples (free flight; the release is at most a few frames before the track)."""
+    obs = sorted(shot["observations"], key=lambda o: o["frame"])
+    r_med = float(np.median([o["radius_px"] for o in obs if o["radius_px"] is not None]))
+    f = np.array([o["frame"] for o in obs], dtype=float)
+    u = np.array([o["u"] for o in obs])
+    v = np.array([o["v"] for o in obs])
+    r = np.array([o["radius_px"] if o["radius_px"] is not None else r_med for o in obs])
+    cu, cv = np.polyfit(f[:6], u[:6], 2), np.polyfit(f[:6], v[:6], 2)
+    out = {}
+    for t in frames:
+        if f[0] <= t <= f[-1]:
+            out[t] = (float(np.interp(t, f, u)), float(np.interp(t, f, v)), float(np.interp(t, f, r)))
+        elif t < f[0]:
+            out[t] = (float(np.polyval(cu, t)), float(np.polyval(cv, t)), float(r[0]))
+    return out
+
+
+def _check_release(shot: dict[str, Any], name: str) -> None:
+    frame, tol = RELEASE_BY_EYE[name]
+    rel = shot["release"]
+    assert abs(rel["frame"] - frame) <= tol, f"{name}: release {rel} vs judged {frame} +- {tol}"
+    assert shot.get("wrist"), f"{name}: no wrist track in the shot (pose found no wrist near the ball)"
+
+
+def _check_wrist(shot: dict[str, Any], name: str) -> None:
+    frame, _ = RELEASE_BY_EYE[name]
+    wrist = {w["frame"]: (w["u"], w["v"]) for w in shot.get("wrist") or []}
+    need = [frame - 2, frame - 1, frame, frame + 1, frame + 2]
+    missing = [f for f in need if f not in wrist]
+    assert not missing, f"{name}: the wrist track misses frames {missing} around the release"
+    ball = _ball_at(shot, need)
+    dist = {f: float(np.hypot(wrist[f][0] - ball[f][0], wrist[f][1] - ball[f][1]) / ball[f][2])
+            for f in need if f in ball}
+    assert frame - 1 in dist and frame + 1 in dist and frame + 2 in dist, (name, sorted(dist))
+    # held in the frame before the release (fingertips on the ball), free from the frame after it
+    assert dist[frame - 1] <= HAND_REACH_R, f"{name}: wrist-ball distances (ball radii) {dist}"
+    assert dist[frame + 1] > HAND_REACH_R and dist[frame + 2] > dist[frame - 1], \
+        f"{name}: wrist-ball distances (ball radii) {dist}"
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_hybrid_release_within_the_judged_tolerance(name: str) -> None:
+    _check_release(_the_shot(_result(name), name), name)
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_wrist_holds_the_ball_before_the_release_and_leaves_it_after(name: str) -> None:
+    _check_wrist(_the_shot(_result(name), name), name)
+
+
+@pytest.mark.xfail(strict=True, reason="analyze.py does not report the pose cost per shot yet "
+                   "(proposed: shot['pose'] = {'model', **the cost pose.shooter_wrist_track(cost=...) fills})")
+def test_pose_cost_per_shot_is_in_the_result() -> None:
+    shot = _the_shot(_result(INDOOR), INDOOR)
+    cost = shot.get("pose")
+    assert isinstance(cost, dict), f"no 'pose' entry in the shot: {sorted(shot)}"
+    # pose runs on the frames around the release only: a few dozen, not the clip's 107
+    assert 5 <= cost["frames"] <= 60, cost
+    assert cost["pose_ms"] > 0.0 and cost["decode_ms"] > 0.0, cost
