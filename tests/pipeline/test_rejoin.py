@@ -186,6 +186,19 @@ def test_other_balls_are_never_joined(court: Court) -> None:
     assert joined and {o.track_id for o in joined} == {1}
 
 
+def test_a_flight_that_ended_at_an_impact_gets_nothing_joined(court: Court) -> None:
+    flight, descent = _own_and_descent(court)
+    # the shot's own track goes on right after the flight's end: the splitter ended it at a change of
+    # motion there (an impact), not because the ball was lost
+    after = [o for o in court.shot.flight.observations if 123 <= o.frame <= 126]
+    assert after and all(o.track_id == flight.observations[0].track_id for o in after)
+    _, _, _, joined = _join(court, flight, after + descent)
+    assert joined == []
+    # lost instead (the track ends with the flight): the descent is joined
+    _, _, _, joined = _join(court, flight, descent)
+    assert joined
+
+
 def test_nothing_to_join_leaves_the_shot_as_it_was(court: Court) -> None:
     flight, _ = _own_and_descent(court)
     rel, own_fit = _fit(court, flight)

@@ -431,13 +431,14 @@ def join_later_observations(flight: Flight, rel: Release, shot_fit: ShotFit, poo
     A ball that leaves the frame at its apex, or is lost against a busy background, comes back as a
     new track that the splitter never joins to the flight (bridging stops after a few frames), so
     the fit sees only the rise and the rim crossing is a long extrapolation. Here the fitted 3D flight
-    is carried forward and imaged: a later run of one track's detections (after a gap of any length)
+    is carried forward and imaged: a later run of another track's detections (after a gap of any length)
     that falls inside the prediction's gate (the fit's covariance carried forward plus a floor of a
     quarter radius, never beyond ``max_radii``) with a consistent apparent radius is added and the
     flight refitted; with the refit's tighter prediction the search goes on from there. It stops
     before the first possible contact of the fitted flight (floor, rim ring or its plane, board), at
     a track that leaves the prediction (an impact), and at a refit in which the joined points are
-    not explained or pull the flight off its own points (another ball, a rebound).
+    not explained or pull the flight off its own points (another ball, a rebound). A flight whose own
+    track goes on right after its end ended at an impact (the splitter's verdict): nothing is joined.
 
     Args:
         flight, rel, shot_fit: the shot as fitted on its own track (reprojection).
@@ -458,11 +459,18 @@ def join_later_observations(flight: Flight, rel: Release, shot_fit: ShotFit, poo
     rms0 = _own_rms(shot_fit, own_frames)
     if not math.isfinite(rms0):
         return flight, shot_fit, []
+    # A flight whose own track goes on right after it ended where the splitter saw the ball stop
+    # following a parabola (an impact): nothing later is its free flight. Joining is for a ball lost.
+    own_tracks = {o.track_id for o in own}
+    end = max(own_frames)
+    if any(o.track_id in own_tracks and o.source == "detected" and end < o.frame <= end + 3 for o in pool):
+        return flight, shot_fit, []
     board = _board_plane(ci)
     readout = float(shot_fit.extra.get("readout_s", 0.0) or 0.0)
     height_px = float(report.pose.intrinsics.image_size[1])
     cands = sorted((o for o in pool if o.source == "detected" and math.isfinite(o.radius_px)
-                    and math.isfinite(o.u) and math.isfinite(o.v)), key=lambda o: (o.frame, o.track_id))
+                    and math.isfinite(o.u) and math.isfinite(o.v) and o.track_id not in own_tracks),
+                   key=lambda o: (o.frame, o.track_id))
     joined: list[Observation] = []
     cur = shot_fit
     last_t = max(o.time_s for o in own if o.source == "detected")
