@@ -13,7 +13,10 @@ gives the scale, so no calibration is needed), that starts moving up with a velo
 the ball's motion before it (a hand's release; an impact with the floor or rim makes the velocity jump)
 and rises. Held, dribbled and rolling balls fail those tests and are ignored. Each flight keeps
 ``PRE_ROLL_S`` of track before the ballistic part for the release change-point finder and ends at an
-impact (a sharp deviation from the local parabola) or where the ball leaves the frame.
+impact (a sharp deviation from the local parabola) or where the ball leaves the frame. A ball that
+comes back into view (or is found again after being lost) starts a new track, which is never a flight
+of its own when it only comes down; the engine joins it to the shot after the 3D fit, where the fitted
+flight predicts it (``analyze.join_later_observations``).
 """
 
 from __future__ import annotations
