@@ -137,7 +137,10 @@ def test_the_descent_seen_again_is_joined_up_to_the_rim(court: Court) -> None:
     assert frames[-1] < court.frame_cross and not set(frames) & set(net_frames.tolist())
     assert len(frames) >= 10
     assert joined_flight.observations[:len(flight.observations)] == flight.observations
-    assert joined_flight.observations[len(flight.observations):] == tuple(joined)
+    # the fit sees the joined centres, not their radius (JoinParams.fit_joined_radius)
+    later = joined_flight.observations[len(flight.observations):]
+    assert [(o.frame, o.u, o.v) for o in later] == [(o.frame, o.u, o.v) for o in joined]
+    assert all(math.isnan(o.radius_px) for o in later) and all(o.radius_px > 0 for o in joined)
     assert joined_fit.n_points == own_fit.n_points + len(joined)
     # the descent pins the flight down: the direction's uncertainty shrinks
     az_sigma = [math.sqrt(physics.angles_jacobian(f.v0_mps)[2] @ f.covariance[3:, 3:]
@@ -331,3 +334,23 @@ def test_a_coachs_refit_keeps_the_joined_descent(cropped: dict) -> None:
     own_only = analyze.refit_shot(shot, cropped["calib"], doc["options"], excluded_frames=joined, video_size=size)
     assert own_only["fit"]["n_joined"] == 0
     assert abs(own_only["azimuth_deg"] - cropped["without"][0]["azimuth_deg"]) < 0.1
+
+
+def test_the_joined_radius_adds_nothing_the_centres_do_not_carry(cropped: dict) -> None:
+    """Why the joined observations' radius is left out of the fit by default: on the rendered clip
+    (whose detections' size is unbiased) fitting it changes the shot by almost nothing."""
+    fl = cropped["flights"][0]
+    info = cropped["info"]
+    ci, report = analyze.prepare_calibration(cropped["calib"], (info.width, info.height))
+    rel = release.find_release(fl, info.fps_float)
+    own_fit = analyze._fit_flight(fl, rel, report, ci, CONFIG, "reprojection")
+    ins = {(o.frame, o.track_id) for o in fl.observations}
+    pool = [o for o in cropped["obs"] if (o.frame, o.track_id) not in ins]
+    angles = []
+    for with_radius in (False, True):
+        _, f, joined = analyze.join_later_observations(fl, rel, own_fit, pool, report, ci, CONFIG,
+                                                       rim=analyze._rim_point(ci),
+                                                       params=analyze.JoinParams(fit_joined_radius=with_radius))
+        assert joined
+        angles.append(np.array(physics.release_angles(f.v0_mps)))
+    assert np.all(np.abs(angles[1] - angles[0]) < [0.03, 0.1, 0.1]), angles

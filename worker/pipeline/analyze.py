@@ -241,6 +241,15 @@ class JoinParams:
             tighter prediction).
         contact_margin_m: slack added to the ball's radius where the predicted flight nears the rim ring
             or the board: the join stops at the first possible contact.
+        fit_joined_radius: also fit the joined observations' apparent radius (it gates them either
+            way). Off: the ball is found again where it is hardest to see (at the frame's edge, after
+            being lost against the background), where the detector's radius is least reliable and its
+            bias is not the shot's own track's (the real indoor clip: 0.7 px small on the frames near
+            the ceiling lights, against 0.1 px on the rest; the rendered apex-cropped clip: 3.7 px small
+            where the ball re-enters), and the size cue of the depth is carried by the shot's own
+            track; the joined centres carry what the descent adds (the flight's shape and direction:
+            on the rendered clips fitting their radius changed speed, elevation and azimuth by under
+            0.02 and the rim crossing by 1 cm).
         max_rms_growth: the refit may raise the RMS residual of the flight's own points to at most this
             factor (plus ``rms_slack_px``) times what it was: joined points that pull the flight off its
             own track are not its free flight.
@@ -257,6 +266,7 @@ class JoinParams:
     min_run: int = 3
     max_rounds: int = 8
     contact_margin_m: float = 0.03
+    fit_joined_radius: bool = False
     max_rms_growth: float = 1.5
     rms_slack_px: float = 0.5
     explained_radii: float = 0.5
@@ -448,8 +458,9 @@ def join_later_observations(flight: Flight, rel: Release, shot_fit: ShotFit, poo
         params: tuning.
 
     Returns:
-        (the flight with the joined observations after its own, its refit, the joined observations);
-        the inputs unchanged and ``[]`` when nothing is joined.
+        (the flight the refit saw: its own observations, then the joined ones, by default without
+        their radius (``JoinParams.fit_joined_radius``); the refit; the joined observations as
+        detected); the inputs unchanged and ``[]`` when nothing is joined.
     """
     p = params or JoinParams()
     own = tuple(flight.observations)
@@ -514,7 +525,7 @@ def join_later_observations(flight: Flight, rel: Release, shot_fit: ShotFit, poo
             cur = shot_fit
             if len(joined) >= p.min_run:
                 try:
-                    trial = _fit_flight(Flight(own + tuple(joined)), rel, report, ci, config, "reprojection")
+                    trial = _fit_flight(_flight_with(own, joined, p), rel, report, ci, config, "reprojection")
                 except PipelineError:
                     trial = None
                 if trial is not None and _explained(trial, joined, own_frames, rms0, p):
@@ -525,7 +536,19 @@ def join_later_observations(flight: Flight, rel: Release, shot_fit: ShotFit, poo
                 joined = []
     if not joined:
         return flight, shot_fit, []
-    return Flight(own + tuple(joined)), cur, joined
+    return _flight_with(own, joined, p), cur, joined
+
+
+def _flight_with(own: tuple[Observation, ...], joined: Sequence[Observation], p: JoinParams) -> Flight:
+    """The flight the fit sees: its own observations, then the joined ones (their radius left out
+    unless ``p.fit_joined_radius``)."""
+    later = tuple(joined) if p.fit_joined_radius else position_only(joined)
+    return Flight(own + later)
+
+
+def position_only(obs: Sequence[Observation]) -> tuple[Observation, ...]:
+    """Observations with their apparent radius left out (NaN): a fit uses their centres only."""
+    return tuple(replace(o, radius_px=math.nan) for o in obs)
 
 
 def _refit_with(own: tuple[Observation, ...], joined: list[Observation], run: list[Observation], min_run: int,
@@ -540,7 +563,7 @@ def _refit_with(own: tuple[Observation, ...], joined: list[Observation], run: li
         if len(run) < min_run:
             return None, [], cut
         try:
-            trial = _fit_flight(Flight(own + tuple(joined) + tuple(run)), rel, report, ci, config, "reprojection")
+            trial = _fit_flight(_flight_with(own, joined + run, p), rel, report, ci, config, "reprojection")
         except PipelineError:
             return None, [], cut
         fitted = set(np.asarray(trial.extra.get("frames", []), dtype=np.int64).tolist())
@@ -679,6 +702,7 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
             warnings.append(f"flight at frames {flight.start_frame}-{flight.end_frame} is not a shot: {reason}")
             continue
         joined: list[Observation] = []
+        own_obs = flight.observations
         if pool:
             flight_j, fit_j, joined = join_later_observations(flight, rel, shot_fit, pool, report, ci, config,
                                                               rim=rim)
@@ -700,7 +724,7 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
         shot["release"].setdefault("time_s", float(rel.time_s))
         shot["release"]["confidence"] = round(float(rel.confidence), 3)
         shot["release"]["method"] = rel.method
-        shot["observations"] = _observations_doc(flight, joined)
+        shot["observations"] = _observations_doc(Flight(own_obs + tuple(joined)), joined)
         shot["fit"]["n_joined"] = len(joined)
         if wrist is not None:
             shot["wrist"] = [{"frame": int(f), "u": round(float(p[0]), 2), "v": round(float(p[1]), 2),
@@ -841,8 +865,11 @@ def refit_shot(shot: Mapping[str, Any], calibration: Mapping[str, Any] | Calibra
     kept = [o for o in shot.get("observations", []) if int(o["frame"]) not in excluded]
     # the shot's own track first, then the later part joined to it (join_later_observations)
     kept = [o for o in kept if not o.get("joined")] + [o for o in kept if o.get("joined")]
+    # a joined observation's radius is left out of the fit, as the engine did (JoinParams)
+    fit_radius = JoinParams().fit_joined_radius
     obs = [Observation(frame=int(o["frame"]), time_s=float(o["time_s"]), u=float(o["u"]), v=float(o["v"]),
-                       radius_px=float("nan") if o.get("radius_px") is None else float(o["radius_px"]),
+                       radius_px=float("nan") if o.get("radius_px") is None or (o.get("joined") and not fit_radius)
+                       else float(o["radius_px"]),
                        source=o.get("source", "detected"))
            for o in kept]
     n_own = sum(1 for o in kept if not o.get("joined"))
