@@ -244,6 +244,17 @@ def cropped(tmp_path_factory: pytest.TempPathFactory) -> dict:
             "scene_truth": json.loads((out / "scene_truth.json").read_text())}
 
 
+def _render_and_analyze(scene: dict, out: Path) -> dict:
+    synth.render_scene(synth.load_scene(scene), out)
+    info, obs = analyze.track_clip(out / "clip.mp4", CONFIG)
+    calib = json.loads((out / "calibration.json").read_text())
+    ci, report = analyze.prepare_calibration(calib, (info.width, info.height))
+    return {"out": out, "info": info, "obs": obs, "calib": calib,
+            "doc": analyze.build_document(info, ci, report, obs, CONFIG),
+            "truth": json.loads((out / "shots.json").read_text()),
+            "scene_truth": json.loads((out / "scene_truth.json").read_text())}
+
+
 def _truth_uv(c: dict, frames: list[int]) -> np.ndarray:
     import csv
 
@@ -354,3 +365,24 @@ def test_the_joined_radius_adds_nothing_the_centres_do_not_carry(cropped: dict) 
         assert joined
         angles.append(np.array(physics.release_angles(f.v0_mps)))
     assert np.all(np.abs(angles[1] - angles[0]) < [0.03, 0.1, 0.1]), angles
+
+
+def test_two_cropped_shots_join_only_their_own_ball(tmp_path: Path) -> None:
+    """Two shots in one clip, both leaving the frame at the apex (the second one off the rim): each
+    joins its own descent and nothing of the other ball, and nothing after its ball hits the rim."""
+    scene = json.loads(SCENE.read_text())
+    second = dict(scene["shots"][0], release_time_s=3.0, speed_mps=7.28, azimuth_deg=1.2)
+    scene.update(name="apex_cropped_two", duration_s=4.9, shots=[scene["shots"][0], second])
+    c = _render_and_analyze(scene, tmp_path)
+    truth = c["truth"]["shots"]
+    shots = c["doc"]["shots"]
+    assert len(shots) == 2, c["doc"]["warnings"]
+    assert [t["flight_end"]["kind"] for t in truth] == ["net", "rim"]
+    for shot, t in zip(shots, truth, strict=True):
+        joined = [o for o in shot["observations"] if o.get("joined")]
+        assert joined, shot["release"]
+        frames = [o["frame"] for o in joined]
+        assert t["release_frame"] < min(frames) and max(frames) < t["flight_end"]["frame"]
+        uv = np.array([[o["u"], o["v"]] for o in joined])
+        err = np.hypot(*(uv - _truth_uv(c, frames)).T)
+        assert np.all(err < 0.3 * np.array([o["radius_px"] for o in joined])), np.round(err, 2)
