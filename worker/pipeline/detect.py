@@ -160,6 +160,24 @@ class ClassicParams:
             (0.006 H and 0.12 H: a size-7 ball from ~1 m to ~20 m away with a normal lens).
         max_candidates: candidates refined per call (the tracker picks among them).
         work_width: width of the downscaled frame the background model runs on.
+        contrast_path: look for the ball without its colour (``_with_contrast``, ``_with_lone_discs``):
+            a backlit ball is a dark grey disk against the sky, a sunlit one nearly white.
+        contrast_radii: a colourless candidate of a ROI call lies within this many predicted radii
+            of the tracker's prediction.
+        contrast_radius_range: its radius, as a multiple of the predicted (ROI call) or tracked
+            (``radius_hint_px``, full-frame call) radius.
+        contrast_min_quality: circle quality (``_refine``) a colourless candidate near the
+            prediction needs (a backlit ball in the sky scores about 0.9, a head on its shoulders
+            or a blob cut by a hand under 0.5).
+        contrast_min_coverage: fraction of the rays that must find an edge in that fit (the ball
+            in front of a roof of its own brightness shows half its outline).
+        contrast_min_motion: fraction of the fitted disk that must differ from the background.
+        contrast_skip_score: a colour candidate of the predicted size this good makes the
+            colourless search unnecessary.
+        contrast_max_starts: starting points refined by the colourless search per call.
+        lone_min_fill, lone_min_quality, lone_min_motion: a full-frame colourless candidate is a
+            moving blob whose box it fills like a disk (area / inscribed ellipse of the box), whose
+            circle fit is this clean and whose disk moves this much.
     """
 
     hue_ranges: tuple[tuple[int, int], ...] = ((0, 25), (168, 180))
@@ -174,6 +192,17 @@ class ClassicParams:
     max_radius_px: float | None = None
     max_candidates: int = 4
     work_width: int = 480
+    contrast_path: bool = True
+    contrast_radii: float = 2.0
+    contrast_radius_range: tuple[float, float] = (0.75, 1.33)
+    contrast_min_quality: float = 0.6
+    contrast_min_coverage: float = 0.4
+    contrast_min_motion: float = 0.6
+    contrast_skip_score: float = 0.3
+    contrast_max_starts: int = 4
+    lone_min_fill: float = 0.85
+    lone_min_quality: float = 0.8
+    lone_min_motion: float = 0.8
 
 
 class ClassicBallDetector:
@@ -266,6 +295,14 @@ class ClassicBallDetector:
         else:
             seeds = self._seeds(colour_c, fg, moving_required=False)
         dets = self._refine_seeds(frame_bgr, seeds, colour, fg, (x0, y0), moving_required=full, hint=hint)
+        # the colourless paths need the size of a ball the tracker has followed (radius_hint_px): a
+        # grey disk is the ball only when it has that size, and a window around a track much
+        # smaller than any ball followed is a fragment's (a seam, a hand), not the ball's
+        if hint is not None and not full and self.params.contrast_path and self.radius_hint_px \
+                and hint[2] >= 0.6 * self.radius_hint_px and not any(self._fits_hint(d, hint) for d in dets):
+            dets = self._with_contrast(frame_bgr, dets, seeds, colour, fg, (x0, y0), hint)
+        if full and self.params.contrast_path and self.radius_hint_px:
+            dets = self._with_lone_discs(frame_bgr, dets, colour, fg)
         if full:
             self._update_background(small, None)
             self._frames_seen += 1
@@ -440,6 +477,134 @@ class ClassicBallDetector:
                 kept.append(d)
         return kept[: self.params.max_candidates]
 
+    def _fits_hint(self, d: Detection, hint: tuple[float, float, float]) -> bool:
+        """Whether a colour candidate already measures the predicted ball: its size, near the
+        prediction, a circle of fair quality (then the contrast path is not needed)."""
+        p = self.params
+        r_h = max(hint[2], self.min_r)
+        lo, hi = p.contrast_radius_range
+        return (lo * r_h <= d.radius_px <= hi * r_h and d.score >= p.contrast_skip_score
+                and math.hypot(d.u - hint[0], d.v - hint[1]) <= p.contrast_radii * r_h)
+
+    def _with_contrast(self, frame: np.ndarray, dets: list[Detection], seeds: list[tuple[float, float, float]],
+                       colour: np.ndarray, fg: np.ndarray, origin: tuple[int, int],
+                       hint: tuple[float, float, float]) -> list[Detection]:
+        """``dets`` plus the colour-independent candidates of a ROI call with a prediction.
+
+        A ball whose colour the gate does not pass (a backlit ball: a dark grey disc against a bright
+        sky; a ball washed out by the sun or blurred into the background) or whose colour blob is
+        cut by the hands (its inscribed disk is then a fraction of the ball) is still a moving disk
+        with an edge against what is behind it. Near the tracker's prediction only, the disk is
+        looked for from the centres of the moving blobs (the background difference, any colour),
+        of the colour blobs and of the prediction itself, with the PREDICTED radius (not the
+        blob's), and refined by the same ray-edge circle fit as a colour candidate. It is kept when
+        the circle is clean (``contrast_min_quality``: a head joined to its neck, an arm or a shirt
+        is no circle), its size is the tracked ball's (``contrast_radius_range``), it lies within
+        ``contrast_radii`` predicted radii of the prediction and most of it moves
+        (``contrast_min_motion``: the rim, a board or a roof never move, whatever their shape).
+        These candidates only continue a track: the tracker starts new tracks from full-frame
+        calls, which never take this path.
+        """
+        p, s = self.params, self.scale
+        u_h, v_h = hint[0], hint[1]
+        r_h = max(hint[2], self.min_r)
+        lo, hi = p.contrast_radius_range
+        # the moving pixels inside the search disk (working scale, window coordinates)
+        cx = (u_h - origin[0] + 0.5) / s - 0.5
+        cy = (v_h - origin[1] + 0.5) / s - 0.5
+        rr = (p.contrast_radii + 1.0) * r_h / s + 1.0
+        hh, ww = fg.shape
+        x0, x1 = max(0, int(cx - rr)), min(ww, int(cx + rr) + 2)
+        y0, y1 = max(0, int(cy - rr)), min(hh, int(cy + rr) + 2)
+        starts: list[tuple[float, float]] = [(u_h, v_h)]
+        if x0 < x1 and y0 < y1:
+            sub = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.circle(sub, (int(round(cx - x0)), int(round(cy - y0))), int(round(rr)), 255, -1)
+            moving = cv2.bitwise_and(fg[y0:y1, x0:x1], sub)
+            moving = cv2.morphologyEx(moving, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+            for sx, sy, sr in self._seeds(moving, moving, moving_required=False):
+                if sr * s >= 0.35 * r_h:
+                    starts.append((origin[0] + (sx + x0 + 0.5) * s - 0.5, origin[1] + (sy + y0 + 0.5) * s - 0.5))
+        for sx, sy, sr in seeds:
+            if sr * s >= 0.35 * r_h:
+                starts.append((origin[0] + (sx + 0.5) * s - 0.5, origin[1] + (sy + 0.5) * s - 0.5))
+        out = list(dets)
+        tried: list[tuple[float, float]] = []
+        for u0, v0 in starts:
+            if len(tried) >= p.contrast_max_starts:
+                break
+            if math.hypot(u0 - u_h, v0 - v_h) > (p.contrast_radii + 0.5) * r_h:
+                continue
+            if any(math.hypot(u0 - a, v0 - b) < 0.3 * r_h for a, b in tried):
+                continue
+            tried.append((u0, v0))
+            det = self._refine(frame, u0, v0, r_h, min_coverage=p.contrast_min_coverage)
+            if det is None:
+                continue
+            u, v, r, quality = det
+            if not (lo * r_h <= r <= hi * r_h) or math.hypot(u - u_h, v - v_h) > p.contrast_radii * r_h:
+                continue
+            _, mf = self._support(colour, fg, (u - origin[0], v - origin[1]), r)
+            if quality < p.contrast_min_quality or mf < p.contrast_min_motion:
+                continue
+            score = 0.8 * quality * mf
+            out.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))
+        # a candidate of the tracked ball's size first: a colour blob a third of the ball (the part
+        # the hands leave uncovered) must not hide the disk measured around it
+        out.sort(key=lambda d: (not lo * r_h <= d.radius_px <= hi * r_h, -d.score))
+        kept: list[Detection] = []
+        for d in out:
+            if all(math.hypot(d.u - k.u, d.v - k.v) > 0.7 * max(d.radius_px, k.radius_px) for k in kept):
+                kept.append(d)
+        return kept[: p.max_candidates]
+
+    def _with_lone_discs(self, frame: np.ndarray, dets: list[Detection], colour: np.ndarray,
+                         fg: np.ndarray) -> list[Detection]:
+        """``dets`` plus the moving blobs of a full-frame call that are a lone disk of the tracked
+        balls' size, whatever their colour (a backlit ball in the sky, a ball washed out by the sun).
+
+        Only a blob that is nothing but a disk counts: its box is one ball wide and high
+        (``radius_hint_px`` within ``contrast_radius_range``), the disk fills it
+        (``lone_min_fill``: a head joins a body, an arm is long), the full-resolution ray-edge fit
+        finds a clean circle there (``lone_min_quality``) and most of that circle moves. A person,
+        a shadow, a tan floor or a lighting change is never such a blob.
+        """
+        p, s = self.params, self.scale
+        r_h = float(self.radius_hint_px or 0.0)
+        lo, hi = p.contrast_radius_range
+        # the outlines of the moving blobs (15x cheaper than labelling them): a ball is a blob one
+        # ball wide and high that its disk fills
+        contours, _ = cv2.findContours(fg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        d_lo, d_hi = 2.0 * lo * r_h / s - 1.0, 2.0 * hi * r_h / s + 1.0
+        cands: list[tuple[float, float, float, float]] = []  # (fill, u0, v0, r0) full-frame pixels
+        for c in contours:
+            bx, by, bw, bh = cv2.boundingRect(c)
+            if not (d_lo <= bw <= d_hi and d_lo <= bh <= d_hi):
+                continue
+            # the outline runs through the edge pixels' centres: a disk of w pixels encloses
+            # pi/4 (w - 1)^2
+            fill = cv2.contourArea(c) / max(0.25 * math.pi * (bw - 1) * (bh - 1), 1.0)
+            if fill >= p.lone_min_fill:
+                cands.append((fill, (bx + 0.5 * bw) * s - 0.5, (by + 0.5 * bh) * s - 0.5, 0.25 * (bw + bh) * s))
+        cands.sort(key=lambda c: -c[0])
+        out = list(dets)
+        for _fill, u0, v0, r0 in cands[: p.max_candidates]:
+            if any(math.hypot(u0 - d.u, v0 - d.v) < 0.7 * d.radius_px for d in dets):
+                continue  # the colour path measured it already
+            det = self._refine(frame, u0, v0, r0)
+            if det is None:
+                continue
+            u, v, r, quality = det
+            if quality < p.lone_min_quality or not (lo * r_h <= r <= hi * r_h):
+                continue
+            _, mf = self._support(colour, fg, (u, v), r)
+            if mf < p.lone_min_motion:
+                continue
+            score = 0.8 * quality * mf
+            out.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))
+        out.sort(key=lambda d: -d.score)
+        return out[: p.max_candidates]
+
     def _support(self, colour: np.ndarray, fg: np.ndarray, uv: tuple[float, float],
                  r: float) -> tuple[float, float]:
         s = self.scale
@@ -455,8 +620,8 @@ class ClassicBallDetector:
         return (float((colour[y0:y1, x0:x1][inside] > 0).mean()),
                 float((fg[y0:y1, x0:x1][inside] > 0).mean()))
 
-    def _refine(self, frame: np.ndarray, u0: float, v0: float, r0: float, coarse: bool = True
-                ) -> tuple[float, float, float, float] | None:
+    def _refine(self, frame: np.ndarray, u0: float, v0: float, r0: float, coarse: bool = True,
+                min_coverage: float = 0.5) -> tuple[float, float, float, float] | None:
         """Sub-pixel centre and radius from edge points along rays; returns (u, v, r, quality).
 
         ``coarse`` False skips the first pass (the start is already within a few percent of r).
@@ -473,7 +638,7 @@ class ClassicBallDetector:
             if res is None:
                 return None
             pts, n_rays = res
-            if len(pts) < max(8, 0.5 * n_rays):
+            if len(pts) < max(8, min_coverage * n_rays):
                 return None
             un, vn, rn, inl, rms = fit_circle_robust(pts, init=(u, v, r))
             if not np.isfinite(rn) or rn <= 1.0 or math.hypot(un - u, vn - v) > 0.8 * r + 2:
