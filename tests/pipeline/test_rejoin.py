@@ -345,6 +345,11 @@ def test_a_coachs_refit_keeps_the_joined_descent(cropped: dict) -> None:
     own_only = analyze.refit_shot(shot, cropped["calib"], doc["options"], excluded_frames=joined, video_size=size)
     assert own_only["fit"]["n_joined"] == 0
     assert abs(own_only["azimuth_deg"] - cropped["without"][0]["azimuth_deg"]) < 0.1
+    # a release on the last frames of the shot's own track leaves no flight of its own to fit: the
+    # joined descent does not stand in for it
+    last_own = max(o["frame"] for o in shot["observations"] if not o.get("joined"))
+    with pytest.raises(analyze.PipelineError, match="too few"):
+        analyze.refit_shot(shot, cropped["calib"], doc["options"], release_frame=last_own - 1, video_size=size)
 
 
 def test_the_joined_radius_adds_nothing_the_centres_do_not_carry(cropped: dict) -> None:

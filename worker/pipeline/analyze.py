@@ -884,7 +884,7 @@ def refit_shot(shot: Mapping[str, Any], calibration: Mapping[str, Any] | Calibra
         rel = release.find_release(Flight(tuple(obs[:n_own])), fps)
     else:
         idx = int(np.searchsorted(frames[:n_own], release_frame))
-        if idx >= len(obs) - 3:
+        if idx >= n_own - 3:
             raise PipelineError(f"release frame {release_frame} leaves too few frames of flight to fit")
         t_rel = float(times[0] + (release_frame - frames[0]) / fps)
         rel = Release(frame=int(release_frame), time_s=t_rel, confidence=1.0, method="manual",
