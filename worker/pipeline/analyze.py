@@ -311,8 +311,8 @@ def _perturbed_flights(shot_fit: ShotFit, times: np.ndarray) -> tuple[np.ndarray
     for j in range(n_par):
         X[1 + 2 * j, j] += steps[j]
         X[2 + 2 * j, j] -= steps[j]
-    P = physics.simulate_batch(X[:, :3], X[:, 3:6], np.asarray(times, dtype=np.float64), shot_fit.physics,
-                               shot_fit.release_time_s, lift_linear=X[:, 6])
+    P = np.asarray(physics.simulate_batch(X[:, :3], X[:, 3:6], np.asarray(times, dtype=np.float64),
+                                          shot_fit.physics, shot_fit.release_time_s, lift_linear=X[:, 6]))
     return P, steps, C
 
 
