@@ -175,9 +175,12 @@ class ClassicParams:
         contrast_skip_score: a colour candidate of the predicted size this good makes the
             colourless search unnecessary.
         contrast_max_starts: starting points refined by the colourless search per call.
-        lone_min_fill, lone_min_quality, lone_min_motion: a full-frame colourless candidate is a
-            moving blob whose box it fills like a disk (area / inscribed ellipse of the box), whose
-            circle fit is this clean and whose disk moves this much.
+        contrast_max_colour: the largest fraction of the disk that may pass the colour gate (the
+            path is for balls that are not orange).
+        lone_min_fill, lone_min_quality, lone_min_motion, lone_max_colour: a full-frame colourless
+            candidate is a moving blob whose box it fills like a disk (area / inscribed ellipse of
+            the box), whose circle fit is this clean, whose disk moves this much and is at most this
+            much orange.
     """
 
     hue_ranges: tuple[tuple[int, int], ...] = ((0, 25), (168, 180))
@@ -202,7 +205,9 @@ class ClassicParams:
     contrast_max_starts: int = 4
     lone_min_fill: float = 0.85
     lone_min_quality: float = 0.8
+    contrast_max_colour: float = 0.5
     lone_min_motion: float = 0.8
+    lone_max_colour: float = 0.3
 
 
 class ClassicBallDetector:
@@ -492,18 +497,18 @@ class ClassicBallDetector:
         """``dets`` plus the colour-independent candidates of a ROI call with a prediction.
 
         A ball whose colour the gate does not pass (a backlit ball: a dark grey disc against a bright
-        sky; a ball washed out by the sun or blurred into the background) or whose colour blob is
-        cut by the hands (its inscribed disk is then a fraction of the ball) is still a moving disk
-        with an edge against what is behind it. Near the tracker's prediction only, the disk is
-        looked for from the centres of the moving blobs (the background difference, any colour),
-        of the colour blobs and of the prediction itself, with the PREDICTED radius (not the
-        blob's), and refined by the same ray-edge circle fit as a colour candidate. It is kept when
-        the circle is clean (``contrast_min_quality``: a head joined to its neck, an arm or a shirt
-        is no circle), its size is the tracked ball's (``contrast_radius_range``), it lies within
-        ``contrast_radii`` predicted radii of the prediction and most of it moves
-        (``contrast_min_motion``: the rim, a board or a roof never move, whatever their shape).
-        These candidates only continue a track: the tracker starts new tracks from full-frame
-        calls, which never take this path.
+        sky; a ball washed out by the sun or blurred into a pale wall) is still a moving disk with
+        an edge against what is behind it. Near the tracker's prediction only, the disk is looked
+        for from the centres of the moving blobs (the background difference, any colour), of the
+        colour blobs and of the prediction itself, with the PREDICTED radius (not the blob's), and
+        refined by the same ray-edge circle fit as a colour candidate. It is kept when the circle is
+        clean (``contrast_min_quality``: a head joined to its neck, an arm or a shirt is no
+        circle), its size is the tracked ball's (``contrast_radius_range``), it lies within
+        ``contrast_radii`` predicted radii of the prediction, most of it moves
+        (``contrast_min_motion``: the rim, a board or a roof never move, whatever their shape) and
+        most of it is NOT orange (``contrast_max_colour``: an orange ball is the colour path's to
+        measure; where that path fails on one, merged with an orange floor, this path would change
+        what the colour path was tuned on). These candidates only continue a track.
         """
         p, s = self.params, self.scale
         u_h, v_h = hint[0], hint[1]
@@ -544,8 +549,8 @@ class ClassicBallDetector:
             u, v, r, quality = det
             if not (lo * r_h <= r <= hi * r_h) or math.hypot(u - u_h, v - v_h) > p.contrast_radii * r_h:
                 continue
-            _, mf = self._support(colour, fg, (u - origin[0], v - origin[1]), r)
-            if quality < p.contrast_min_quality or mf < p.contrast_min_motion:
+            cf, mf = self._support(colour, fg, (u - origin[0], v - origin[1]), r)
+            if quality < p.contrast_min_quality or mf < p.contrast_min_motion or cf > p.contrast_max_colour:
                 continue
             score = 0.8 * quality * mf
             out.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))
@@ -566,8 +571,10 @@ class ClassicBallDetector:
         Only a blob that is nothing but a disk counts: its box is one ball wide and high
         (``radius_hint_px`` within ``contrast_radius_range``), the disk fills it
         (``lone_min_fill``: a head joins a body, an arm is long), the full-resolution ray-edge fit
-        finds a clean circle there (``lone_min_quality``) and most of that circle moves. A person,
-        a shadow, a tan floor or a lighting change is never such a blob.
+        finds a clean circle there (``lone_min_quality``), most of that circle moves and little of
+        it is orange (``lone_max_colour``: an orange ball is the colour path's; taking it here too
+        would hand the tracker a second measurement of a ball it follows). A person, a shadow, a tan
+        floor or a lighting change is never such a blob.
         """
         p, s = self.params, self.scale
         r_h = float(self.radius_hint_px or 0.0)
@@ -597,8 +604,8 @@ class ClassicBallDetector:
             u, v, r, quality = det
             if quality < p.lone_min_quality or not (lo * r_h <= r <= hi * r_h):
                 continue
-            _, mf = self._support(colour, fg, (u, v), r)
-            if mf < p.lone_min_motion:
+            cf, mf = self._support(colour, fg, (u, v), r)
+            if mf < p.lone_min_motion or cf > p.lone_max_colour:
                 continue
             score = 0.8 * quality * mf
             out.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))
