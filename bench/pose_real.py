@@ -175,6 +175,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    net alone: step {net.step:.2f} at {net.frame} (sure: {net.sure}); wrist beyond reach "
                   f"from {res['reach']}; scores " + " ".join(f"{f}:{s:.2f}" for f, s in
                                                           zip(res["net_frames"], res["net_scores"], strict=True)))
+            w = res["wrist"]
+            bf, bv = release_net.ball_track(fl, first_frame=int(w.frames.min()))
+            ball = {int(f): b for f, b in zip(bf, bv, strict=True)}
+            near = [f"{int(f)}:{math.hypot(p[0] - ball[int(f)][0], p[1] - ball[int(f)][1]) / ball[int(f)][2]:.2f}"
+                    for f, p in zip(w.frames, w.uv, strict=True) if int(f) in ball and int(f) <= hyb.frame + 4]
+            side = "right" if w.keypoint == pose.COCO_RIGHT_WRIST else "left"
+            print(f"    {side} wrist to ball (ball radii): " + " ".join(near))
             c = res["cost"]
             print(f"    pose cost: {c['frames']} frames, {c['pose_ms']:.0f} ms pose ({c['pose_ms'] / c['frames']:.0f} "
                   f"ms/frame), {c['decode_ms']:.0f} ms decoding, {c['total_ms']:.0f} ms with the net")

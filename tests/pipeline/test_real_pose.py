@@ -18,11 +18,10 @@ What is asserted (facts, not tuned to pass; docs/release-model.md):
   parabola through the flight's first observations, computed here independently of the engine;
 - the cost of pose per shot is in the result document.
 
-The outdoor ball (dark against the sky) is not tracked by the shipped detector through the release
-yet (a reported release frame is an observed frame: a track that starts at frame 100 cannot report 97):
-its tests are strict xfails until it is (they then fail loudly and become plain tests).
-``bench/pose_real.py --diagnose`` shows the pose and release half on that clip with a diagnostic
-colour gate (not the engine as shipped).
+The shipped detector picks the outdoor ball (dark against the sky) up at frame 100, three frames
+after the release, and a reported release frame is an observed frame: the outdoor release test is a
+strict xfail until the track reaches back to the release (it then fails loudly and becomes a plain
+test). The hand-reach bound puts the release time there (half a frame before 97) all the same.
 """
 
 from __future__ import annotations
@@ -52,10 +51,12 @@ pytestmark = [
     pytest.mark.timeout(300),
 ]
 
-OUTDOOR_NOT_TRACKED = pytest.mark.xfail(
-    strict=True, reason="known: the shipped detector does not track the backlit outdoor ball through "
-    "the release yet (docs/real-footage.md)")
-CLIPS = [pytest.param(INDOOR, id="indoor"), pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_NOT_TRACKED)]
+OUTDOOR_TRACK_STARTS_LATE = pytest.mark.xfail(
+    strict=True, reason="known: the shipped detector picks the outdoor ball up at frame 100, 3 frames after "
+    "the release, and a release frame is an observed frame (docs/release-model.md)")
+BOTH = [pytest.param(INDOOR, id="indoor"), pytest.param(OUTDOOR, id="outdoor")]
+RELEASE_CLIPS = [pytest.param(INDOOR, id="indoor"),
+                 pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_TRACK_STARTS_LATE)]
 
 _cache: dict[str, dict[str, Any]] = {}
 
@@ -127,12 +128,12 @@ def _check_wrist(shot: dict[str, Any], name: str) -> None:
         f"{name}: wrist-ball distances (ball radii) {dist}"
 
 
-@pytest.mark.parametrize("name", CLIPS)
+@pytest.mark.parametrize("name", RELEASE_CLIPS)
 def test_hybrid_release_within_the_judged_tolerance(name: str) -> None:
     _check_release(_the_shot(_result(name), name), name)
 
 
-@pytest.mark.parametrize("name", CLIPS)
+@pytest.mark.parametrize("name", BOTH)
 def test_wrist_holds_the_ball_before_the_release_and_leaves_it_after(name: str) -> None:
     _check_wrist(_the_shot(_result(name), name), name)
 

@@ -38,6 +38,10 @@ def test_reach_frame_is_the_first_of_two_frames_beyond_the_hand_after_holding() 
     assert rn.reach_frame(fl, _wrist(fl, [near] * 10 + [far] * 10)) == 10
     # one frame beyond the reach (a pose glitch) is not a release
     assert rn.reach_frame(fl, _wrist(fl, [near] * 5 + [far] + [near] * 4 + [far] * 3)) == 10
+    # nor two: the hand is seen on the ball again after them; after the release it never is
+    assert rn.reach_frame(fl, _wrist(fl, [near] * 3 + [far] * 2 + [near] * 5 + [far] * 5)) == 10
+    # a last stay of a single frame beyond the reach is not enough
+    assert rn.reach_frame(fl, _wrist(fl, [near] * 10 + [far])) is None
     # never seen holding the ball, or never leaving it: no bound
     assert rn.reach_frame(fl, _wrist(fl, [far] * 20)) is None
     assert rn.reach_frame(fl, _wrist(fl, [near] * 20)) is None
@@ -66,7 +70,12 @@ def test_hybrid_answer_later_than_the_reach_is_moved_to_it_but_a_sharp_change_po
     fading = Release(frame=16, time_s=16 / 60, confidence=0.3, method="kinematic:fading", first_flight_index=16)
     out = rn.refine_release(fl, fading, wrist, read, model, fps=60.0, kinematic=fading)
     assert out.frame == 12 and out.method == "kinematic:fading+reach"
-    assert 11 / 60 < out.time_s < 12 / 60
+    # released between the last frame on the ball (11) and the first surely off it (12)
+    assert out.time_s == pytest.approx(11.5 / 60) and out.confidence == pytest.approx(0.8)
+    # a gap of 3 frames without a confident wrist: the middle of it, and less sure
+    gappy = WristTrack(frames=wrist.frames, uv=wrist.uv, conf=np.where((wrist.frames >= 10) & (wrist.frames < 12), 0.1, 1.0))
+    out3 = rn.refine_release(fl, fading, gappy, read, model, fps=60.0, kinematic=fading)
+    assert out3.frame == 12 and out3.time_s == pytest.approx(10.5 / 60) and out3.confidence < 0.5
     # an earlier answer is within the bound: unchanged
     early = Release(frame=10, time_s=10 / 60, confidence=0.3, method="kinematic:fading", first_flight_index=10)
     assert rn.refine_release(fl, early, wrist, read, model, fps=60.0, kinematic=early) is early
@@ -167,3 +176,16 @@ def test_a_seed_crop_that_misses_most_of_the_person_is_recropped_on_the_same_fra
     monkeypatch.setattr(bp, "SEED_REFINES", 3)
     n = est.calls
     assert est(np.zeros_like(frame)) == [] and est.calls == n + 1
+
+
+def test_a_pose_model_path_opens_the_backend_its_layout_says(tmp_path: Path) -> None:
+    from tests.pipeline.onnx_build import build_pose_model
+    from worker.pipeline.errors import ModelError
+    from worker.pipeline.pose import YoloPoseEstimator, open_estimator
+
+    blaze = open_estimator(_bright_presence_model(tmp_path / "b.onnx", np.full((33, 2), 128.0)))
+    assert isinstance(blaze, bp.BlazePoseEstimator)
+    yolo = open_estimator(build_pose_model(tmp_path / "y.onnx", [((320, 320, 100, 200), 0.9, np.zeros((17, 3)))]))
+    assert isinstance(yolo, YoloPoseEstimator)
+    with pytest.raises(ModelError, match="models install --pose"):
+        open_estimator(tmp_path / "none.onnx")

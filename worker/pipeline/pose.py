@@ -42,7 +42,7 @@ class PersonPose:
 
 
 class PoseEstimator(Protocol):
-    def __call__(self, frame_bgr: np.ndarray) -> list[PersonPose]: ...
+    def __call__(self, frame_bgr: np.ndarray, /) -> list[PersonPose]: ...
 
 
 class YoloPoseEstimator:
@@ -94,6 +94,30 @@ class YoloPoseEstimator:
         return people
 
 
+def open_estimator(spec: str | Path, conf_threshold: float = 0.25, nms_iou: float = 0.45) -> PoseEstimator:
+    """The pose backend for a ``--pose-model`` value: ``blazepose`` (the installed BlazePose model),
+    a BlazePose landmark ONNX as ``monoshot models install --pose`` converts it (recognised by its
+    layout: one input [1, 3, 256, 256], outputs ``Identity`` and ``Identity_1``), or a YOLOv8-pose
+    export.
+
+    Raises:
+        ModelError: the file is missing or neither layout.
+    """
+    from . import pose_blazepose
+
+    if str(spec) == "blazepose":
+        return pose_blazepose.BlazePoseEstimator()
+    path = Path(spec)
+    session = open_session(path, "pose model", "give a YOLOv8-pose .onnx export, or 'blazepose' after "
+                           "'monoshot models install --pose'")
+    ins = session.get_inputs()
+    outs = {o.name for o in session.get_outputs()}
+    if len(ins) == 1 and list(ins[0].shape) == [1, 3, pose_blazepose.INPUT_PX, pose_blazepose.INPUT_PX] \
+            and {"Identity", "Identity_1"} <= outs:
+        return pose_blazepose.BlazePoseEstimator(path)
+    return YoloPoseEstimator(path, conf_threshold, nms_iou)
+
+
 def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callable[[int], np.ndarray],
                         estimator: PoseEstimator, before: int = 10, after: int = 5,
                         min_conf: float = 0.3, near_radii: float = 4.0,
@@ -126,8 +150,8 @@ def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callab
 
     lo = max(0, candidate_frame - before)
     first_obs = min((o.frame for o in flight.observations), default=lo)
-    bf, bv = ball_track(flight, first_frame=max(lo, first_obs - extend_back))
-    ball = {int(f): (float(r[0]), float(r[1]), float(r[2])) for f, r in zip(bf, bv, strict=True)}
+    track_f, track_v = ball_track(flight, first_frame=max(lo, first_obs - extend_back))
+    ball = {int(f): (float(r[0]), float(r[1]), float(r[2])) for f, r in zip(track_f, track_v, strict=True)}
     frames = [f for f in range(lo, candidate_frame + after + 1) if f in ball]
     if not frames:
         return None

@@ -285,14 +285,21 @@ def window_scores(flight: Flight, wrist: WristTrack, read_frame: Callable[[int],
 
 def reach_frame(flight: Flight, wrist: WristTrack | None, reach_r: float = HAND_REACH_R,
                 min_conf: float = 0.3) -> int | None:
+    """The first frame the ball has surely left the hand (see :func:`_reach`); None when unknown."""
+    r = _reach(flight, wrist, reach_r, min_conf)
+    return None if r is None else r[0]
+
+
+def _reach(flight: Flight, wrist: WristTrack | None, reach_r: float = HAND_REACH_R,
+           min_conf: float = 0.3) -> tuple[int, int] | None:
     """The first frame the ball has surely left the hand: the wrist beyond the hand's reach.
 
     A hand holds the ball with its fingertips on the ball's surface, so its wrist is at most one ball
     radius plus a hand's length from the ball's centre: a large adult hand (wrist to fingertips, 20.5
     cm, 95th percentile) is 1.72 radii of a size 7 ball (11.9 cm), so 2.72 radii; ``reach_r`` = 3.25
-    adds half a radius for the pose model's and the ball's position errors. The first of 2
-    consecutive frames with the wrist beyond ``reach_r`` ball radii, after a frame with it within
-    reach, is a frame the ball is already free in: an upper bound on the release. (The study's
+    adds half a radius for the pose model's and the ball's position errors. The first frame of the
+    wrist's last stay beyond ``reach_r`` ball radii (at least 2 frames, after its last frame within
+    reach) is a frame the ball is already free in: an upper bound on the release. (The study's
     trigger, 2 radii in ``release.find_release``, fires while a real hand still pushes: a real wrist
     sits 1.5 to 3 radii from the centre while holding; on the real clips 2.4 and 2.8 to 3.0 radii in
     the last held frame, 3.5 and 4.5 to 4.8 in the first free one, docs/release-model.md.) The ball
@@ -300,7 +307,8 @@ def reach_frame(flight: Flight, wrist: WristTrack | None, reach_r: float = HAND_
     :func:`ball_track`).
 
     Returns:
-        The frame, or None (no wrist, never within reach, or never beyond it twice in a row).
+        (that frame, the wrist's last frame within reach before it), or None (no wrist, never within
+        reach, or not beyond it in 2 frames after its last frame within it).
     """
     if wrist is None or len(flight.observations) == 0:
         return None
@@ -318,13 +326,14 @@ def reach_frame(flight: Flight, wrist: WristTrack | None, reach_r: float = HAND_
         if b is None or c < min_conf or not np.all(np.isfinite(p)) or not np.all(np.isfinite(b)):
             continue
         far[int(f)] = float(np.hypot(p[0] - b[0], p[1] - b[1])) > reach_r * float(b[2])
-    seen_near = False
-    for f in sorted(far):
-        if not far[f]:
-            seen_near = True
-        elif seen_near and far.get(f + 1, False):
-            return f
-    return None
+    # After the release the ball only gets farther from the hand: the bound is the first frame of the
+    # last run of frames beyond the reach (at least 2), after the last frame within it. A wrist error
+    # that trips the reach while the ball is held is followed by a frame within it again: ignored.
+    near = [f for f in far if not far[f]]
+    if not near:
+        return None
+    after = sorted(f for f in far if f > max(near))
+    return (after[0], max(near)) if len(after) >= 2 else None
 
 
 def is_sharp(rel: Release) -> bool:
@@ -409,17 +418,23 @@ def refine_release(flight: Flight, candidate: Release, wrist: WristTrack | None,
                           float(round(max(stand.confidence, min(0.9, res.step)), 3)), stand.method + "+net")
     # Rule 4: the ball is free once the wrist is beyond the hand's reach: a later answer (the net's
     # or the fallback's) is late (on real hands the net lags by 1 to 3 frames, docs/release-model.md).
-    bound = reach_frame(flight, wrist)
-    log.debug("wrist beyond reach from frame %s; release so far %d (%s)", bound, out.frame, out.method)
-    if bound is not None and out.frame > bound:
-        out = _release_at(flight, out, bound, fps, 0.5, out.confidence, out.method + "+reach")
+    reach = _reach(flight, wrist)
+    log.debug("wrist beyond reach: %s; release so far %d (%s)", reach, out.frame, out.method)
+    if reach is not None and out.frame > reach[0]:
+        # released after the last frame the hand was on the ball and by the first it is surely off:
+        # the middle of that gap, good to half of it
+        bound, gap = reach[0], reach[0] - reach[1]
+        sigma_frames = gap / 2.0
+        out = _release_at(flight, out, bound, fps, 1.0 - gap / 2.0,
+                          float(round(1.0 / (1.0 + sigma_frames**2), 3)), out.method + "+reach",
+                          sigma_frames=sigma_frames)
     return out
 
 
 def _release_at(flight: Flight, base: Release, frame: int, fps: float, frac: float, confidence: float,
-                method: str) -> Release:
+                method: str, sigma_frames: float = 0.5) -> Release:
     """``base`` moved to ``frame``: the release time ``(1 - frac)`` of a frame before that frame
-    (on the flight's own time base), good to about half a frame; the frame snaps to the first
+    (on the flight's own time base), good to ``sigma_frames``; the frame snaps to the first
     observation at or after it."""
     obs = flight.observations
     # time of a frame on the flight's own time base (its first observation anchors it)
@@ -428,8 +443,8 @@ def _release_at(flight: Flight, base: Release, frame: int, fps: float, frac: flo
     first = next((i for i, o in enumerate(obs) if o.frame >= frame), len(obs) - 1)
     if hasattr(base, "time_sigma_s"):
         # keep the candidate's dataclass (KinematicRelease) so the fit's timing covariance still has
-        # a value: the net's frame is good to about half a frame
-        kw: dict[str, Any] = {"time_sigma_s": 0.5 / fps}
+        # a value (the net's frame is good to about half a frame)
+        kw: dict[str, Any] = {"time_sigma_s": sigma_frames / fps}
         return replace(base, frame=int(obs[first].frame), time_s=float(time_s), confidence=confidence,
                        method=method, first_flight_index=first, **kw)
     return Release(frame=int(obs[first].frame), time_s=float(time_s), confidence=confidence, method=method,
