@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from . import calibration as calib_mod
-from . import detect, fit, physics, pose, release, release_net, track, video
+from . import detect, fit, physics, pose, release, release_net, track, uncertainty, video
 from .errors import PipelineError
+from .options import config_from_options
 from .types import (
     CalibrationInput,
     CalibrationReport,
@@ -50,48 +51,6 @@ _MAX_RMSE_PX = 6.0
 # at the floor is a ball falling off the rim or the board.
 _MIN_ELEVATION_DEG = 10.0
 _RIM_NAME = re.compile(r"\b(rim|hoop|basket)\b", re.IGNORECASE)
-
-
-def config_from_options(options: Mapping[str, Any] | None) -> PipelineConfig:
-    """Build a frozen PipelineConfig from job options / CLI flags.
-
-    Unknown keys raise a PipelineError so a typo in a batch submission is not silently ignored;
-    keys starting with ``_`` are reserved for the service (fault injection) and skipped here.
-
-    Args:
-        options: e.g. ``{"method": "fixed-depth", "ball_model": "m.onnx", "physics": {"cd": 0.5}}``.
-    """
-    options = dict(options or {})
-    names = {f.name for f in fields(PipelineConfig)}
-    physics_names = {f.name for f in fields(PhysicsParams)}
-    kwargs: dict[str, Any] = {}
-    physics_kwargs: dict[str, Any] = {}
-    for key, value in options.items():
-        if key.startswith("_") or value is None:
-            continue
-        if key == "physics":
-            if not isinstance(value, Mapping):
-                raise PipelineError("option 'physics' must be an object such as {\"cd\": 0.54}")
-            for pk, pv in value.items():
-                if pk not in physics_names:
-                    raise PipelineError(f"unknown physics option '{pk}'; known: {', '.join(sorted(physics_names))}")
-                physics_kwargs[pk] = pv
-            continue
-        if key not in names:
-            raise PipelineError(f"unknown option '{key}'; known: {', '.join(sorted(names - {'physics'}))}")
-        kwargs[key] = value
-    if kwargs.get("method", "reprojection") not in ("reprojection", "fixed-depth"):
-        raise PipelineError("option 'method' must be 'reprojection' or 'fixed-depth'")
-    if kwargs.get("ball_model") and "detector" not in kwargs:
-        kwargs["detector"] = "onnx"
-    if kwargs.get("detector", "classic") not in ("classic", "onnx"):
-        raise PipelineError("option 'detector' must be 'classic' or 'onnx'")
-    if kwargs.get("detector") == "onnx" and not kwargs.get("ball_model"):
-        raise PipelineError("the onnx detector needs 'ball_model': the path of a YOLO detection export")
-    config = PipelineConfig(**kwargs)
-    if physics_kwargs:
-        config = replace(config, physics=replace(config.physics, **physics_kwargs))
-    return config
 
 
 def _scaled_progress(progress: Progress | None, lo: float, hi: float) -> Progress:
@@ -713,6 +672,9 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
                     flight, shot_fit, shot, frames = flight_j, fit_j, shot_j, frames_j
                 else:
                     joined = []
+        # the focal length's uncertainty (docs/method.md, Uncertainty): once, on the shot's final fit
+        shot_fit = uncertainty.with_focal_uncertainty(flight, rel, report, ci, config, shot_fit)
+        shot = fit.shot_metrics(shot_fit, report.pose, frames, fps, rim=rim, release=rel)
         if config.method == "fixed-depth":
             try:
                 shot = fit.shot_metrics(_fit_flight(flight, rel, report, ci, config, "fixed-depth"),
@@ -890,6 +852,7 @@ def refit_shot(shot: Mapping[str, Any], calibration: Mapping[str, Any] | Calibra
         rel = Release(frame=int(release_frame), time_s=t_rel, confidence=1.0, method="manual",
                       first_flight_index=idx)
     shot_fit = _fit_flight(flight, rel, report, ci, config, config.method)
+    shot_fit = uncertainty.with_focal_uncertainty(flight, rel, report, ci, config, shot_fit)
     new = fit.shot_metrics(shot_fit, report.pose, np.arange(rel.frame, flight.end_frame + 1), fps,
                            rim=_rim_point(ci), release=rel)
     new["release"]["frame"] = int(rel.frame)
