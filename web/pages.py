@@ -343,7 +343,9 @@ def _presets_for(width: int | None, height: int | None) -> list[dict[str, Any]]:
         out.append({"id": name, "label": lens_presets.DESCRIPTIONS.get(name, name), "scaled": scaled,
                     "intrinsics": {"model": intr.model, "fx": round(intr.fx, 3), "fy": round(intr.fy, 3),
                                    "cx": round(intr.cx, 3), "cy": round(intr.cy, 3), "dist": list(intr.dist),
-                                   "image_size": list(intr.image_size)}})
+                                   "image_size": list(intr.image_size),
+                                   # how well a preset knows the focal length (the shot's sigma uses it)
+                                   "fx_sigma_rel": lens_presets.focal_sigma_rel(name), "fx_source": "preset"}})
     return out
 
 
@@ -570,6 +572,7 @@ def gyroflow(body: GyroflowRequest) -> JSONResponse:
         return _problem(422, str(exc))
     return JSONResponse({"model": intr.model, "fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
                          "dist": list(intr.dist), "image_size": list(intr.image_size),
+                         "fx_sigma_rel": calib.GYROFLOW_FOCAL_SIGMA_REL, "fx_source": "gyroflow",
                          "name": str(body.profile.get("name") or body.profile.get("camera_brand") or "")})
 
 

@@ -122,6 +122,28 @@ def test_solve_refusals_are_422_with_the_engines_message(client: TestClient, poi
     assert r.json()["ok"] is False and message in r.json()["error"]
 
 
+def test_a_preset_carries_its_focal_tolerance_into_the_solve(client: TestClient) -> None:
+    """A phone preset's focal length is known to about 10 %: the numbers the page fills in say so, and a
+    solve with them reports it (typed numbers without it are 'given', a tighter 2 %)."""
+    from web.pages import _presets_for
+    from worker.pipeline import lens_presets
+
+    presets = {p["id"]: p for p in _presets_for(640, 360)}
+    phone = next(name for name in presets if name.startswith("phone"))
+    intr = presets[phone]["intrinsics"]
+    assert intr["fx_source"] == "preset" and intr["fx_sigma_rel"] == lens_presets.focal_sigma_rel(phone)
+    pts, *_ = _clicks(ct.NBA)
+    sigmas = {}
+    for label, intrinsics in (("preset", intr), ("typed", {k: v for k, v in intr.items()
+                                                            if k not in ("fx_sigma_rel", "fx_source")})):
+        body = {"image_size": [640, 360], "points": pts, "intrinsics": intrinsics}
+        doc = client.post("/ui-api/calibrations/solve", json=body).json()
+        assert doc["ok"], doc
+        sigmas[label] = (doc["focal_sigma_rel"], doc["focal_source"])
+    assert sigmas["preset"] == (pytest.approx(lens_presets.focal_sigma_rel(phone)), "preset")
+    assert sigmas["typed"][1] == "given" and sigmas["typed"][0] < sigmas["preset"][0]
+
+
 def test_gyroflow_profile_import_scales_to_the_clip(client: TestClient) -> None:
     profile = {"name": "HERO7 Wide 4:3", "calib_dimension": {"w": 4000, "h": 3000},
                "fisheye_params": {"camera_matrix": [[1800.0, 0, 2000.0], [0, 1800.0, 1500.0], [0, 0, 1]],
@@ -131,6 +153,7 @@ def test_gyroflow_profile_import_scales_to_the_clip(client: TestClient) -> None:
     doc = r.json()
     assert doc["model"] == "fisheye" and doc["image_size"] == [1600, 1200]
     assert doc["fx"] == pytest.approx(720.0)
+    assert doc["fx_source"] == "gyroflow" and 0 < doc["fx_sigma_rel"] <= 0.02
     bad = client.post("/ui-api/lens/gyroflow", json={"profile": profile, "width": 1920, "height": 1080})
     assert bad.status_code == 422 and "aspect" in bad.json()["detail"]
 

@@ -141,7 +141,12 @@ templateSelect.addEventListener("change", () => setTemplate(templateSelect.value
 
 for (const p of data.presets) presetSelect.append(el("option", { value: p.id }, p.label + (p.scaled ? " (scaled to this clip)" : "")));
 
+// How well the focal length is known, when the numbers came from a preset, a Gyroflow profile or a
+// saved calibration (typed numbers: the engine's default for given values). Sent with the intrinsics.
+let lensPrior = null;
+
 function setIntrinsics(intr, note = "") {
+  lensPrior = intr.fx_sigma_rel != null ? { fx_sigma_rel: Number(intr.fx_sigma_rel), fx_source: intr.fx_source || null } : null;
   intrForm.elements.model.value = intr.model || "pinhole";
   for (const k of ["fx", "fy", "cx", "cy"]) intrForm.elements[k].value = Number(intr[k]).toFixed(3).replace(/\.?0+$/, "");
   intrForm.elements.dist.value = (intr.dist || []).join(", ");
@@ -153,6 +158,10 @@ function readIntrinsics() {
   const dist = String(f.dist.value).split(/[\s,;]+/).filter(Boolean).map(Number);
   const intr = { model: f.model.value, fx: Number(f.fx.value), fy: Number(f.fy.value), cx: Number(f.cx.value), cy: Number(f.cy.value) };
   intr.dist = dist.length ? dist : (intr.model === "fisheye" ? [0, 0, 0, 0] : [0, 0, 0, 0, 0]);
+  if (lensPrior) {
+    intr.fx_sigma_rel = lensPrior.fx_sigma_rel;
+    if (lensPrior.fx_source) intr.fx_source = lensPrior.fx_source;
+  }
   return intr;
 }
 
@@ -163,7 +172,7 @@ presetSelect.addEventListener("change", () => {
   setIntrinsics(p.intrinsics, mismatch ? `Preset is for ${p.intrinsics.image_size.join("x")}, the clip is ${W}x${H}: check the values.` : "Preset values are approximate; a Gyroflow profile of your camera mode is better.");
   scheduleSolve();
 });
-intrForm.addEventListener("input", () => { presetSelect.value = ""; scheduleSolve(); });
+intrForm.addEventListener("input", () => { presetSelect.value = ""; lensPrior = null; scheduleSolve(); });
 intrForm.addEventListener("submit", (ev) => ev.preventDefault());
 
 document.getElementById("gyroflow-file").addEventListener("change", async (ev) => {
