@@ -76,25 +76,23 @@ def test_calibration_file_solves(name: str) -> None:
         assert report.rms_px < 3.0, report.rms_px
 
 
-# Known engine failures on real footage (docs/real-footage.md, diagnosed by the real-footage check):
-# the classic detector's colour gate misses the backlit outdoor ball entirely, and misses enough of
-# the blurred indoor ball near its apex that the indoor flight does not yet come down through the rim. These stay strict xfails: the day the
-# engine gets them right they fail loudly and must be turned back into plain tests; no bound here is
-# loosened.
-ENGINE_MISSES_REAL_SHOTS = pytest.mark.xfail(
-    strict=True, reason="known: the classic detector misses the real clips' ball (docs/real-footage.md)")
-# The indoor clip's shot is found with its release where a person sees it; the outdoor ball (dark
-# against the sky) is still missed.
-INDOOR_OK_OUTDOOR_MISSED = [pytest.param(INDOOR, id="indoor"),
-                            pytest.param(OUTDOOR, id="outdoor", marks=ENGINE_MISSES_REAL_SHOTS)]
+# Known engine failure on real footage (docs/real-footage.md): the outdoor ball (dark against the
+# sky) is found and followed into the rim, but the tracker picks it up only at frame 100, three frames
+# after it left the hand (97), so the shot is timed late and comes out slow and flat. These stay strict
+# xfails: the day the engine gets them right they fail loudly and must be turned back into plain
+# tests; no bound here is loosened.
+OUTDOOR_RELEASE_LATE = pytest.mark.xfail(
+    strict=True, reason="known: the outdoor ball is tracked only from frame 100, after the release at 97 "
+                        "(docs/real-footage.md)")
+INDOOR_OK_OUTDOOR_LATE = [pytest.param(INDOOR, id="indoor"),
+                          pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_RELEASE_LATE)]
 
 
-@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_MISSED)
+@pytest.mark.parametrize("name", CLIPS, ids=["indoor", "outdoor"])
 def test_exactly_one_shot(name: str) -> None:
     _the_shot(name)
 
 
-@ENGINE_MISSES_REAL_SHOTS
 def test_indoor_make_passes_through_the_ring() -> None:
     shot = _the_shot(INDOOR)
     rim = shot.get("rim")
@@ -104,14 +102,14 @@ def test_indoor_make_passes_through_the_ring() -> None:
                                     f"(depth {rim['depth_m']:+.3f}, left-right {rim['left_right_m']:+.3f})")
 
 
-@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_MISSED)
+@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_LATE)
 def test_release_speed_and_angle_of_a_free_throw(name: str) -> None:
     shot = _the_shot(name)
     assert 6.5 <= shot["speed_mps"] <= 7.5, f"speed {shot['speed_mps']:.2f} m/s"
     assert 45.0 <= shot["elevation_deg"] <= 58.0, f"elevation {shot['elevation_deg']:.1f} deg"
 
 
-@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_MISSED)
+@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_LATE)
 def test_release_frame_where_the_ball_leaves_the_fingers(name: str) -> None:
     shot = _the_shot(name)
     frame, tol = RELEASE_BY_EYE[name]

@@ -138,8 +138,6 @@ def test_wrist_holds_the_ball_before_the_release_and_leaves_it_after(name: str) 
     _check_wrist(_the_shot(_result(name), name), name)
 
 
-@pytest.mark.xfail(strict=True, reason="analyze.py does not report the pose cost per shot yet "
-                   "(proposed: shot['pose'] = {'model', **the cost pose.shooter_wrist_track(cost=...) fills})")
 def test_pose_cost_per_shot_is_in_the_result() -> None:
     shot = _the_shot(_result(INDOOR), INDOOR)
     cost = shot.get("pose")

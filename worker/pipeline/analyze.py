@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -566,35 +567,62 @@ def _explained(trial: ShotFit, run: Sequence[Observation], own_frames: set[int],
 
 def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: pose.PoseEstimator,
                     read_frame: Callable[[int], np.ndarray], config: PipelineConfig
-                    ) -> tuple[Release, WristTrack | None]:
+                    ) -> tuple[Release, WristTrack | None, dict[str, Any]]:
     """The study's hybrid release: kinematic change point, wrist trigger, ReleaseRelationNet.
 
     Pose runs only on the frames around the kinematic candidate (20 before, 15 after); see
-    docs/release-model.md for the rule that keeps the hybrid no worse than the ball alone.
+    docs/release-model.md for the rule that keeps the hybrid no worse than the ball alone. The third
+    value is what it cost on this shot: ``frames`` (pose runs), ``pose_ms``, ``decode_ms``, ``total_ms``.
     """
+    t_start = time.perf_counter()
+    cost: dict[str, Any] = {}
     start = getattr(estimator, "start_from_ball", None)
     if callable(start):
         held = [o for o in flight.observations if o.frame <= kinematic.frame - 5 and math.isfinite(o.radius_px)]
         ref = held[-1] if held else flight.observations[0]
         start((ref.u, ref.v), ref.radius_px if math.isfinite(ref.radius_px) else 10.0)
-    wrist = pose.shooter_wrist_track(flight, kinematic.frame, read_frame, estimator, before=20, after=15)
+    wrist = pose.shooter_wrist_track(flight, kinematic.frame, read_frame, estimator, before=20, after=15,
+                                     cost=cost)
     if wrist is None:
-        return kinematic, None
+        cost["total_ms"] = round((time.perf_counter() - t_start) * 1e3, 1)
+        return kinematic, None, cost
     candidate = release.find_release(flight, fps, wrist=wrist)
     refined = release_net.refine_release(flight, candidate, wrist, read_frame, model_path=config.release_model,
                                          fps=fps, kinematic=kinematic)
-    return refined, wrist
+    cost["total_ms"] = round((time.perf_counter() - t_start) * 1e3, 1)
+    return refined, wrist, cost
 
 
 def make_pose_estimator(config: PipelineConfig) -> pose.PoseEstimator | None:
     """The pose backend the options ask for (None: no pose)."""
     if not config.pose_model:
         return None
-    if config.pose_model == "blazepose":
-        from .pose_blazepose import BlazePoseEstimator
+    return pose.open_estimator(config.pose_model, config.conf_threshold, config.nms_iou)
 
-        return BlazePoseEstimator()
-    return pose.YoloPoseEstimator(config.pose_model, config.conf_threshold, config.nms_iou)
+
+class _WindowReader:
+    """Frame index -> BGR image for pose, reading short runs in sequence (one seek per run).
+
+    Pose and the release net ask for the ~40 frames around each release in increasing order; one
+    frame-accurate seek per frame cost three times the sequential read on a 1080p phone clip.
+    """
+
+    def __init__(self, path: Path, run: int = 48, keep: int = 96) -> None:
+        self._path, self._run, self._keep = path, run, keep
+        self._frames: dict[int, np.ndarray] = {}
+
+    def __call__(self, index: int) -> np.ndarray:
+        frame = self._frames.get(index)
+        if frame is not None:
+            return frame
+        for i, _t, img in video.iter_frames(self._path, start=max(0, int(index)), stop=int(index) + self._run):
+            self._frames[i] = img
+        while len(self._frames) > self._keep:
+            self._frames.pop(min(self._frames))
+        frame = self._frames.get(index)
+        if frame is None:
+            return video.read_frame(self._path, index)
+        return frame
 
 
 def _drop_overlapping(shots: list[dict[str, Any]], warnings: list[str]) -> list[dict[str, Any]]:
@@ -642,8 +670,9 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
             progress(i / max(1, len(flights)), "fit")
         rel = release.find_release(flight, fps)
         wrist = None
+        pose_cost: dict[str, Any] | None = None
         if pose_estimator is not None and read_frame is not None:
-            rel, wrist = _hybrid_release(flight, rel, fps, pose_estimator, read_frame, config)
+            rel, wrist, pose_cost = _hybrid_release(flight, rel, fps, pose_estimator, read_frame, config)
             if wrist is None:
                 warnings.append(f"flight at frame {flight.start_frame}: no wrist near the ball; "
                                 "release from the ball's motion alone")
@@ -688,6 +717,8 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
         shot["release"]["method"] = rel.method
         shot["observations"] = _observations_doc(Flight(own_obs + tuple(joined)), joined)
         shot["fit"]["n_joined"] = len(joined)
+        if pose_cost is not None:
+            shot["pose"] = {"model": str(config.pose_model), **pose_cost}
         if wrist is not None:
             shot["wrist"] = [{"frame": int(f), "u": round(float(p[0]), 2), "v": round(float(p[1]), 2),
                               "conf": round(float(c), 3), "keypoint": wrist.keypoint}
@@ -796,7 +827,7 @@ def analyze_video(video_path: str | Path, calibration: Mapping[str, Any] | str |
                                  info=info)
     doc = build_document(info, ci, report, observations, config,
                          progress=_scaled_progress(progress, _DETECT_SHARE, 1.0), pose_estimator=estimator,
-                         read_frame=(lambda i: video.read_frame(path, i)) if estimator else None)
+                         read_frame=_WindowReader(Path(path)) if estimator else None)
     if progress:
         progress(1.0, "done")
     return doc
