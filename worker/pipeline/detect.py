@@ -167,8 +167,8 @@ class ClassicParams:
         contrast_radius_range: its radius, as a multiple of the predicted (ROI call) or tracked
             (``radius_hint_px``, full-frame call) radius.
         contrast_min_quality: circle quality (``_refine``) a colourless candidate near the
-            prediction needs (a backlit ball in the sky scores about 0.9, a head on its shoulders
-            or a blob cut by a hand under 0.5).
+            prediction needs (on the real clips the backlit ball in the sky scores 0.81-0.90, the
+            washed-out indoor ball 0.71-0.83, a dark leg next to a drifting prediction 0.61).
         contrast_min_coverage: fraction of the rays that must find an edge in that fit (the ball
             in front of a roof of its own brightness shows half its outline).
         contrast_min_motion: fraction of the fitted disk that must differ from the background.
@@ -198,9 +198,9 @@ class ClassicParams:
     contrast_path: bool = True
     contrast_radii: float = 2.0
     contrast_radius_range: tuple[float, float] = (0.75, 1.33)
-    contrast_min_quality: float = 0.6
+    contrast_min_quality: float = 0.68
     contrast_min_coverage: float = 0.4
-    contrast_min_motion: float = 0.6
+    contrast_min_motion: float = 0.8
     contrast_skip_score: float = 0.3
     contrast_max_starts: int = 4
     lone_min_fill: float = 0.85
