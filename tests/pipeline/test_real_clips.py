@@ -20,46 +20,20 @@ from typing import Any
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-REAL = ROOT.parent / "shared" / "real"
-CALIB = ROOT / "bench" / "real_calibrations"
-INDOOR = "freethrow-indoor-side-1080p60.mp4"
-OUTDOOR = "freethrow-outdoor-side-480p30.mp4"
-CLIPS = [INDOOR, OUTDOOR]
+from .real_helpers import CALIB, CLIPS, INDOOR, OUTDOOR, RELEASE_BY_EYE, SKIP_WITHOUT_CLIPS, result, the_shot
+
 RIM_INNER_RADIUS_M = 0.4572 / 2
-#: first free-flight frame judged on the frames (fingertips on the ball in the frame before, clear of
-#: it in this one), and the tolerance: 2 frames at 60 fps, 1 at 30 fps (33 ms, what a change-point
-#: release should meet, PHYSICS.md)
-RELEASE_BY_EYE = {INDOOR: (4, 2), OUTDOOR: (97, 1)}
 
-pytestmark = [
-    pytest.mark.skipif(not REAL.is_dir(), reason=f"real clips not available: {REAL} does not exist "
-                       "(they are never committed; see docs/real-footage.md)"),
-    pytest.mark.slow,
-    pytest.mark.timeout(300),
-]
-
-_cache: dict[str, dict[str, Any]] = {}
+pytestmark = [SKIP_WITHOUT_CLIPS, pytest.mark.slow, pytest.mark.timeout(300)]
 
 
 def _result(name: str) -> dict[str, Any]:
     """The ``monoshot.result/1`` document of ``monoshot analyze`` (default options) on one clip."""
-    clip = REAL / name
-    if not clip.is_file():
-        pytest.skip(f"real clip {clip} is missing")
-    if name not in _cache:
-        from worker.pipeline.analyze import analyze_video
-        from worker.pipeline.types import PipelineConfig
-
-        _cache[name] = analyze_video(clip, str(CALIB / (Path(name).stem + ".json")), PipelineConfig())
-    return _cache[name]
+    return result(name)
 
 
 def _the_shot(name: str) -> dict[str, Any]:
-    doc = _result(name)
-    assert len(doc["shots"]) == 1, (f"{name}: expected exactly one shot, the engine found "
-                                    f"{len(doc['shots'])}; warnings: {doc['warnings']}")
-    return doc["shots"][0]
+    return the_shot(_result(name), name)
 
 
 @pytest.mark.parametrize("name", CLIPS, ids=["indoor", "outdoor"])

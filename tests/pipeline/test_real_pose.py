@@ -26,25 +26,18 @@ test). The hand-reach bound puts the release time there (half a frame before 97)
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-REAL = ROOT.parent / "shared" / "real"
-CALIB = ROOT / "bench" / "real_calibrations"
+from .real_helpers import INDOOR, OUTDOOR, RELEASE_BY_EYE, ROOT, SKIP_WITHOUT_CLIPS, result, the_shot
+
 MODEL = ROOT / "worker" / "models" / "pose_landmark_full.onnx"
-INDOOR = "freethrow-indoor-side-1080p60.mp4"
-OUTDOOR = "freethrow-outdoor-side-480p30.mp4"
-#: first free-flight frame judged on the frames, and the tolerance (frames)
-RELEASE_BY_EYE = {INDOOR: (4, 2), OUTDOOR: (97, 1)}
 HAND_REACH_R = 3.25
 
 pytestmark = [
-    pytest.mark.skipif(not REAL.is_dir(), reason=f"real clips not available: {REAL} does not exist "
-                       "(they are never committed; see docs/real-footage.md)"),
+    SKIP_WITHOUT_CLIPS,
     pytest.mark.skipif(not MODEL.is_file(), reason=f"pose model not installed: {MODEL} is missing "
                        "(run 'monoshot models install --pose'; 'make test' does)"),
     pytest.mark.slow,
@@ -58,31 +51,11 @@ BOTH = [pytest.param(INDOOR, id="indoor"), pytest.param(OUTDOOR, id="outdoor")]
 RELEASE_CLIPS = [pytest.param(INDOOR, id="indoor"),
                  pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_TRACK_STARTS_LATE)]
 
-_cache: dict[str, dict[str, Any]] = {}
-
-
-def _config() -> Any:
-    from worker.pipeline.types import PipelineConfig
-
-    return PipelineConfig(pose_model="blazepose")
-
 
 def _result(name: str) -> dict[str, Any]:
     """``monoshot analyze --pose-model blazepose`` on one clip."""
-    clip = REAL / name
-    if not clip.is_file():
-        pytest.skip(f"real clip {clip} is missing")
-    if name not in _cache:
-        from worker.pipeline.analyze import analyze_video
+    return result(name, pose_model="blazepose")
 
-        _cache[name] = analyze_video(clip, str(CALIB / (Path(name).stem + ".json")), _config())
-    return _cache[name]
-
-
-def _the_shot(doc: dict[str, Any], name: str) -> dict[str, Any]:
-    assert len(doc["shots"]) == 1, (f"{name}: expected exactly one shot, the engine found "
-                                    f"{len(doc['shots'])}; warnings: {doc['warnings']}")
-    return doc["shots"][0]
 
 
 def _ball_at(shot: dict[str, Any], frames: list[int]) -> dict[int, tuple[float, float, float]]:
@@ -130,16 +103,16 @@ def _check_wrist(shot: dict[str, Any], name: str) -> None:
 
 @pytest.mark.parametrize("name", RELEASE_CLIPS)
 def test_hybrid_release_within_the_judged_tolerance(name: str) -> None:
-    _check_release(_the_shot(_result(name), name), name)
+    _check_release(the_shot(_result(name), name), name)
 
 
 @pytest.mark.parametrize("name", BOTH)
 def test_wrist_holds_the_ball_before_the_release_and_leaves_it_after(name: str) -> None:
-    _check_wrist(_the_shot(_result(name), name), name)
+    _check_wrist(the_shot(_result(name), name), name)
 
 
 def test_pose_cost_per_shot_is_in_the_result() -> None:
-    shot = _the_shot(_result(INDOOR), INDOOR)
+    shot = the_shot(_result(INDOOR), INDOOR)
     cost = shot.get("pose")
     assert isinstance(cost, dict), f"no 'pose' entry in the shot: {sorted(shot)}"
     # pose runs on the frames around the release only: a few dozen, not the clip's 107
