@@ -292,3 +292,34 @@ def test_jittery_phone_clock_gives_the_nominal_rate(tmp_path: Path) -> None:
     info = V.probe(path)
     assert info.fps == 60
     assert [vh.read_counter(V.read_frame(path, i)) for i in (77, 5)] == [77, 5]
+
+
+@pytest.mark.parametrize("kind", ["mp4", "vfr"])
+def test_frame_window_reads_runs_frame_accurately(tmp_path: Path, kind: str,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Pose reads ~40 frames around a release: FrameWindow gives exactly read_frame's pictures, decoding
+    each run once (a constant-rate file by frame number, a variable-rate one by timestamp: never by
+    decoding from the start), and an earlier window after later ones does not re-decode what it just
+    read."""
+    from_start: list[int] = []
+    real_decode_to = V._decode_to
+    monkeypatch.setattr(V, "_decode_to", lambda p, i: from_start.append(i) or real_decode_to(p, i))
+    if kind == "mp4":
+        path = vh.make_counter_clip(tmp_path / "c.mp4", 120, 60, size=(320, 192), gop=12)
+    else:
+        path, _ = vh.make_vfr_clip(tmp_path / "v.mp4", 120)
+    window = V.FrameWindow(path, run=24, keep=48)
+    for index in list(range(60, 96)) + list(range(70, 80)):
+        frame = window(index)
+        assert vh.read_counter(frame) == index
+    assert window.decoded <= 48, window.decoded      # two runs, the revisit is cached
+    assert np.array_equal(window(61), V.read_frame(path, 61))
+    before = window.decoded
+    for index in range(10, 40):                         # an earlier window after later ones
+        assert vh.read_counter(window(index)) == index
+    assert window.decoded - before <= 48, window.decoded - before
+    assert len(window._frames) <= 48
+    assert from_start == [], from_start
+    with pytest.raises(VideoError) as err:
+        window(500)
+    assert err.value.code == "frame_out_of_range"

@@ -16,6 +16,7 @@ count its container announced raises ``VideoTruncated``; one that decodes nothin
 
 from __future__ import annotations
 
+import collections
 import functools
 import logging
 import math
@@ -467,17 +468,25 @@ def iter_frames(path: str | Path, start: int = 0, stop: int | None = None
         return
     fps = float(info.fps)
     cap = _open(path)
+    pending: np.ndarray | None = None
     try:
         if start > 0 and not _seek(cap, start, info, timing):
             cap.release()
-            cap = _decode_to(path, start)
+            found = _position_by_pts(path, start, info) if not timing.seek_exact else None
+            if found is not None:
+                cap, pending = found
+            else:
+                cap = _decode_to(path, start)
         index = start
         warned_drift = False
         while stop is None or index < stop:
-            try:
-                ok, frame = cap.read()
-            except cv2.error as exc:
-                raise VideoError(f"{path.name}: decoding failed at frame {index}: {exc}") from exc
+            if pending is not None:
+                ok, frame, pending = True, pending, None
+            else:
+                try:
+                    ok, frame = cap.read()
+                except cv2.error as exc:
+                    raise VideoError(f"{path.name}: decoding failed at frame {index}: {exc}") from exc
             if not ok or frame is None:
                 break
             pts_ms = float(cap.get(cv2.CAP_PROP_POS_MSEC))
@@ -532,12 +541,13 @@ def _pts_table(path_str: str, size: int, mtime_ns: int) -> np.ndarray:
         cap.release()
 
 
-def _read_by_pts(path: Path, index: int, info: VideoInfo) -> np.ndarray | None:
+def _position_by_pts(path: Path, index: int, info: VideoInfo) -> tuple[cv2.VideoCapture, np.ndarray] | None:
     """Frame ``index`` of a file whose frame numbering OpenCV gets wrong, found by its timestamp.
 
     The timestamps of all frames are indexed once; then OpenCV seeks near the target (its numbering
     is only approximately right), and we step forward until the decoded timestamp is the target's.
-    Returns None when that does not land (the caller then decodes forward from the start).
+    Returns the open capture (its next read is frame ``index + 1``) and the frame, or None when that
+    does not land (the caller then decodes forward from the start).
     """
     st = path.stat()
     table = _pts_table(str(path.resolve()), st.st_size, st.st_mtime_ns)
@@ -550,32 +560,76 @@ def _read_by_pts(path: Path, index: int, info: VideoInfo) -> np.ndarray | None:
     gaps = np.diff(np.sort(table))
     eps = 0.25 * float(gaps.min()) if gaps.size else 1.0
     cap = _open(path)
-    try:
-        avg = float(cap.get(cv2.CAP_PROP_FPS)) or float(info.fps)
-        guess = max(0, int(round((target - float(table[0])) / 1000.0 * avg)) - 2)
-        for back in (0, 8, 32):
-            start = max(0, guess - back)
-            if start > 0:
-                cap.set(cv2.CAP_PROP_POS_FRAMES, float(start))
-            else:
-                cap.release()
-                cap = _open(path)
+    avg = float(cap.get(cv2.CAP_PROP_FPS)) or float(info.fps)
+    guess = max(0, int(round((target - float(table[0])) / 1000.0 * avg)) - 2)
+    for back in (0, 8, 32):
+        start = max(0, guess - back)
+        if start > 0:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, float(start))
+        else:
+            cap.release()
+            cap = _open(path)
+        ok, frame = cap.read()
+        pts = float(cap.get(cv2.CAP_PROP_POS_MSEC))
+        if not ok or pts > target + eps:
+            if start == 0:
+                break
+            continue
+        steps = 0
+        while ok and pts < target - eps and steps < 4 * (back + 8):
             ok, frame = cap.read()
             pts = float(cap.get(cv2.CAP_PROP_POS_MSEC))
-            if not ok or pts > target + eps:
-                if start == 0:
-                    return None
-                continue
-            steps = 0
-            while ok and pts < target - eps and steps < 4 * (back + 8):
-                ok, frame = cap.read()
-                pts = float(cap.get(cv2.CAP_PROP_POS_MSEC))
-                steps += 1
-            if ok and abs(pts - target) <= eps:
-                return frame
+            steps += 1
+        if ok and abs(pts - target) <= eps:
+            return cap, frame
+    cap.release()
+    return None
+
+
+def _read_by_pts(path: Path, index: int, info: VideoInfo) -> np.ndarray | None:
+    """Frame ``index`` by its timestamp (:func:`_position_by_pts`), or None."""
+    found = _position_by_pts(path, index, info)
+    if found is None:
         return None
-    finally:
-        cap.release()
+    found[0].release()
+    return found[1]
+
+
+class FrameWindow:
+    """Frame index -> BGR image for work that reads a few dozen frames around an instant (pose, the
+    release net), in short sequential runs: one frame-accurate positioning per run, not per frame.
+
+    Keeps at most ``keep`` decoded frames (least recently used dropped first; never the run just
+    read). Frame-accurate as :func:`read_frame` is, also on phone clips whose frame numbering OpenCV
+    gets wrong (positioned by timestamp).
+    """
+
+    def __init__(self, path: str | Path, run: int = 24, keep: int = 48) -> None:
+        self._path, self._run, self._keep = Path(path), max(1, int(run)), max(1, int(run), int(keep))
+        self._frames: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
+        self.decoded = 0   # frames decoded so far (for cost reports and tests)
+
+    def __call__(self, index: int) -> np.ndarray:
+        index = int(index)
+        frame = self._frames.get(index)
+        if frame is not None:
+            self._frames.move_to_end(index)
+            return frame
+        count = _probe_unlimited(self._path)[0].frame_count
+        if index < 0 or (count > 0 and index >= count):
+            raise VideoError(f"frame {index} is outside the video (frames 0 to {count - 1})",
+                             code="frame_out_of_range")
+        stop = index + self._run if count <= 0 else min(index + self._run, count)
+        for i, _t, img in iter_frames(self._path, start=index, stop=stop):
+            self._frames[i] = img
+            self._frames.move_to_end(i)
+            self.decoded += 1
+        while len(self._frames) > self._keep:
+            self._frames.popitem(last=False)
+        frame = self._frames.get(index)
+        if frame is None:
+            raise VideoError(f"frame {index} is outside the video", code="frame_out_of_range")
+        return frame
 
 
 def read_frame(path: str | Path, index: int) -> np.ndarray:
