@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from worker.pipeline.errors import PipelineError
-from worker.pipeline.options import OptionError, config_from_options, known_options, physics_options
+from worker.pipeline.options import RANGES, OptionError, config_from_options, known_options, physics_options
 from worker.pipeline.types import PhysicsParams, PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,7 +41,6 @@ def test_known_options_are_the_dataclass_fields() -> None:
     ({"detector": "yolo"}, "detector", "option 'detector' must be 'classic' or 'onnx'"),
     ({"physics": {"cd": "abc"}}, "physics.cd", "option 'physics.cd' must be a number, not 'abc'"),
     ({"physics": {"cd": True}}, "physics.cd", "option 'physics.cd' must be a number, not True"),
-    ({"physics": {"cd": None}}, "physics.cd", "option 'physics.cd' must be a number, not None"),
     ({"physics": {"buoyancy": 1}}, "physics.buoyancy", "must be true or false, not 1"),
     ({"physics": {"drag": 1}}, "physics.drag", "unknown physics option 'drag'; known: buoyancy, cd"),
     ({"physics": [1, 2]}, "physics", "option 'physics' must be an object"),
@@ -74,6 +73,65 @@ def test_every_field_type_is_checked() -> None:
             options = {"physics": {name: wrong}} if prefix else {name: wrong}
             with pytest.raises(OptionError, match=f"option '{prefix}{name}' must be"):
                 config_from_options(options)
+
+
+@pytest.mark.parametrize("options, option, needle", [
+    ({"physics": {"radius_m": 0}}, "physics.radius_m", "option 'physics.radius_m' must be greater than 0 and at most"),
+    ({"max_bridge_frames": -3}, "max_bridge_frames", "option 'max_bridge_frames' must be at least 0 and at most 1000"),
+    ({"conf_threshold": 7}, "conf_threshold", "option 'conf_threshold' must be greater than 0 and at most 1"),
+    ({"fixed_depth_m": -1}, "fixed_depth_m", "option 'fixed_depth_m' must be greater than 0 and at most 100"),
+    ({"rolling_shutter_readout_s": -0.5}, "rolling_shutter_readout_s", "must be at least 0 and less than 0.1"),
+    ({"rolling_shutter_readout_s": 0.1}, "rolling_shutter_readout_s", "less than 0.1 (seconds), not 0.1"),
+    ({"min_flight_frames": 2}, "min_flight_frames", "option 'min_flight_frames' must be at least 3"),
+    ({"physics": {"mass_kg": -0.6}}, "physics.mass_kg", "must be greater than 0"),
+    ({"physics": {"g_mps2": 0}}, "physics.g_mps2", "must be greater than 0"),
+    ({"physics": {"cd": -0.1}}, "physics.cd", "must be at least 0"),
+], ids=lambda v: v if isinstance(v, str) else None)
+def test_out_of_range_values_name_the_option_range_and_value(options: dict, option: str, needle: str) -> None:
+    with pytest.raises(OptionError) as info:
+        config_from_options(options)
+    text = str(info.value)
+    given = next(iter(options[option.split(".")[0]].values())) if option.startswith("physics.") else options[option]
+    assert needle in text and text.endswith(f", not {given!r}") and "\n" not in text, text
+    assert info.value.option == option
+
+
+def test_range_edges_and_defaults_are_allowed() -> None:
+    cfg = config_from_options({"max_bridge_frames": 0, "conf_threshold": 1, "rolling_shutter_readout_s": 0,
+                               "min_flight_frames": 3, "physics": {"cd": 0, "rho_kgm3": 0, "lift_per_speed": -0.02}})
+    assert (cfg.max_bridge_frames, cfg.conf_threshold, cfg.physics.cd, cfg.physics.lift_per_speed) == (0, 1, 0, -0.02)
+    # Every default sits inside its own range (a range tighter than the engine's default is a bug).
+    defaults = {**{f.name: getattr(PipelineConfig(), f.name) for f in dataclasses.fields(PipelineConfig)},
+                **{f"physics.{f.name}": getattr(PhysicsParams(), f.name) for f in dataclasses.fields(PhysicsParams)}}
+    for name, rng in RANGES.items():
+        if defaults[name] is not None:
+            assert rng.problem(defaults[name]) is None, name
+
+
+def test_every_numeric_field_has_a_range() -> None:
+    """A numeric field added to PipelineConfig / PhysicsParams without an entry in RANGES fails here."""
+    numeric: set[str] = set()
+    for cls, prefix in ((PipelineConfig, ""), (PhysicsParams, "physics.")):
+        for name, hint in typing.get_type_hints(cls).items():
+            args = set(typing.get_args(hint)) or {hint}
+            if args & {int, float} and bool not in args:
+                numeric.add(prefix + name)
+    assert numeric, "no numeric fields found: the hint walk is broken"
+    assert sorted(numeric - RANGES.keys()) == [], "numeric options without a range in options.RANGES"
+    assert sorted(RANGES.keys() - numeric) == [], "RANGES names options that do not exist"
+
+
+def test_null_keeps_the_default_at_both_levels() -> None:
+    cfg = config_from_options({"fixed_depth_m": None, "physics": {"cd": None, "mass_kg": 0.62}})
+    assert cfg.fixed_depth_m == PipelineConfig().fixed_depth_m
+    assert cfg.physics.cd == PhysicsParams().cd and cfg.physics.mass_kg == 0.62
+    assert config_from_options({"physics": {"cd": None}}) == PipelineConfig()
+
+
+def test_buoyancy_that_outweighs_the_ball_is_refused() -> None:
+    with pytest.raises(OptionError, match="no net gravity") as info:
+        config_from_options({"physics": {"mass_kg": 0.01, "rho_kgm3": 4}})
+    assert info.value.option == "physics"
 
 
 def test_long_values_are_cut_in_the_message() -> None:

@@ -4,7 +4,10 @@ The service validates a submission with ``config_from_options`` before anything 
 option is a 422 at submit time, not a failed job later), the worker builds the job's config with
 it, and ``monoshot analyze`` its flags. The allowed keys and value types are those of
 ``PipelineConfig`` and ``PhysicsParams`` (read from the dataclasses, never listed twice); a bad one
-raises ``OptionError`` with a one-line message naming it and what is allowed. Pure: no I/O.
+raises ``OptionError`` with a one-line message naming it and what is allowed. Every number also has
+an allowed range (``RANGES``, keyed by the option's name, one entry per numeric field: a test fails
+when a field is added without one). ``null`` means "the default" at both levels: a top-level key or a
+``physics`` key whose value is ``null`` is skipped. Pure: no I/O.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import math
 import types as pytypes
 import typing
 from collections.abc import Mapping
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, Literal
 
 from .errors import PipelineError
@@ -36,6 +39,53 @@ class OptionError(PipelineError):
         super().__init__(message)
         self.option = option
         self.known = list(known or [])
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric option may take: ``lo``/``hi`` (None: unbounded), open or closed ends."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+
+    def problem(self, value: float) -> str | None:
+        """Why ``value`` is outside the range (``must be greater than 0 and at most 1 (m)``); None if inside."""
+        below = self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo)
+        above = self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi)
+        if not (below or above):
+            return None
+        parts = []
+        if self.lo is not None:
+            parts.append(f"{'greater than' if self.lo_open else 'at least'} {self.lo:g}")
+        if self.hi is not None:
+            parts.append(f"{'less than' if self.hi_open else 'at most'} {self.hi:g}")
+        unit = f" ({self.unit})" if self.unit else ""
+        return "must be " + " and ".join(parts) + unit
+
+
+#: The allowed range of every numeric option, keyed as the option is named (``physics.`` prefix for
+#: PhysicsParams). From what each field means (worker/pipeline/types.py, PHYSICS.md); generous enough
+#: for any real ball, camera and atmosphere, tight enough that a typo or a sign slip is refused at
+#: submit instead of failing late or silently finding no shot.
+RANGES: dict[str, Range] = {
+    "ball_class": Range(0, None, unit="a class id of the model"),
+    "conf_threshold": Range(0, 1, lo_open=True, unit="a detector score"),
+    "nms_iou": Range(0, 1, lo_open=True, unit="an overlap ratio"),
+    "fixed_depth_m": Range(0, 100, lo_open=True, unit="metres from the camera"),
+    "max_bridge_frames": Range(0, 1000, unit="frames"),
+    "min_flight_frames": Range(3, 100_000, unit="frames; a fit needs 3"),
+    "ball_diameter_m": Range(0, 1, lo_open=True, unit="metres"),
+    "rolling_shutter_readout_s": Range(0, 0.1, hi_open=True, unit="seconds"),
+    "physics.mass_kg": Range(0, 10, lo_open=True, unit="kg"),
+    "physics.radius_m": Range(0, 0.5, lo_open=True, unit="metres"),
+    "physics.cd": Range(0, 2, unit="drag coefficient"),
+    "physics.rho_kgm3": Range(0, 5, unit="kg/m^3; air is about 1.2"),
+    "physics.g_mps2": Range(0, 30, lo_open=True, unit="m/s^2"),
+    "physics.lift_per_speed": Range(-1, 1, unit="1/m"),
+}
 
 
 def known_options() -> list[str]:
@@ -94,6 +144,8 @@ def _shown(value: Any) -> str:
 
 def _check_type(label: str, value: Any, hint: Any, known: set[str]) -> None:
     problem = _type_problem(value, hint)
+    if problem is None and label in RANGES and isinstance(value, (int, float)) and not isinstance(value, bool):
+        problem = RANGES[label].problem(value)
     if problem is not None:
         raise OptionError(f"option '{label}' {problem}, not {_shown(value)}", option=label, known=sorted(known))
 
@@ -103,7 +155,8 @@ def config_from_options(options: Mapping[str, Any] | None) -> PipelineConfig:
 
     Unknown keys raise a PipelineError so a typo in a batch submission is not silently ignored;
     keys starting with ``_`` are reserved for the service (fault injection) and skipped here.
-    Values are checked against the field types of ``PipelineConfig`` / ``PhysicsParams``.
+    Values are checked against the field types of ``PipelineConfig`` / ``PhysicsParams`` and numbers
+    against ``RANGES``. A ``null`` value (top level or in ``physics``) is skipped: the default stays.
 
     Args:
         options: e.g. ``{"method": "fixed-depth", "ball_model": "m.onnx", "physics": {"cd": 0.5}}``.
@@ -131,9 +184,13 @@ def config_from_options(options: Mapping[str, Any] | None) -> PipelineConfig:
                 raise OptionError("option 'physics' must be an object such as {\"cd\": 0.54}", option="physics",
                                   known=sorted(physics_names))
             for pk, pv in value.items():
+                if not isinstance(pk, str):
+                    raise OptionError(f"physics option names must be strings, not {_shown(pk)}")
                 if pk not in physics_names:
                     raise OptionError(f"unknown physics option '{pk}'; known: {', '.join(sorted(physics_names))}",
                                       option=f"physics.{pk}", known=sorted(physics_names))
+                if pv is None:
+                    continue  # as at the top level: null keeps the default
                 _check_type(f"physics.{pk}", pv, physics_hints[pk], physics_names)
                 physics_kwargs[pk] = pv
             continue
@@ -154,4 +211,8 @@ def config_from_options(options: Mapping[str, Any] | None) -> PipelineConfig:
     config = PipelineConfig(**kwargs)
     if physics_kwargs:
         config = replace(config, physics=replace(config.physics, **physics_kwargs))
+        if config.physics.g_eff <= 0:
+            raise OptionError(f"options 'physics' give no net gravity (buoyancy outweighs the ball: effective g "
+                              f"{config.physics.g_eff:.3g} m/s^2); check mass_kg, radius_m and rho_kgm3",
+                              option="physics", known=sorted(physics_names))
     return config
