@@ -132,8 +132,14 @@ def sanitize_display_name(raw: str | None) -> str:
     and dots at the ends and caps the length (keeping the extension). Empty -> ``"video"``. The result
     is metadata only; it never names a file on disk, and it is still escaped wherever it is shown.
     """
+    return clean_display_name(raw) or "video"
+
+
+def clean_display_name(raw: str | None) -> str:
+    """``sanitize_display_name`` without the fallback: ``""`` when nothing visible is left (a name of
+    zero-width or format characters only), so a rename can refuse it."""
     if not raw:
-        return "video"
+        return ""
     name = unicodedata.normalize("NFC", raw)
     name = re.split(r"[/\\]", name)[-1]
     # Cc: control (NUL, newlines, ESC); Cf: format (RLO/LRO bidi overrides, ZWJ, BOM); Co/Cn: private/unassigned.
@@ -146,7 +152,7 @@ def sanitize_display_name(raw: str | None) -> str:
             name = stem[: MAX_DISPLAY_NAME_CHARS - len(ext) - 1].rstrip(" .") + "." + ext
         else:
             name = name[:MAX_DISPLAY_NAME_CHARS].rstrip(" .")
-    return name or "video"
+    return name
 
 
 _QUICKTIME_ATOMS = {b"ftyp", b"moov", b"mdat", b"wide", b"free", b"skip", b"pnot"}

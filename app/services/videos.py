@@ -193,15 +193,17 @@ def update_tags(session: Session, *, video_id: str, changes: dict[str, Any]) -> 
 
     Raises:
         NotFound: unknown video.
-        Unprocessable: a blank name (or ``null``): a clip always has a name.
+        Unprocessable: a blank name (or ``null``, or one of invisible characters only): a clip always
+            has a name.
     """
     name = None
     if "original_name" in changes:
         raw = changes["original_name"]
-        if raw is None or not raw.strip(" .\t\r\n"):
-            raise Unprocessable("original_name: a clip needs a name (not blank)")
         # A typed name, not a path: "Ann 12/3" stays one name (the upload rule keeps a path's last part).
-        name = storage.sanitize_display_name(raw.replace("/", "-").replace("\\", "-"))
+        # Blankness is judged after cleaning: zero-width or format characters alone are no name either.
+        name = storage.clean_display_name(raw.replace("/", "-").replace("\\", "-")) if isinstance(raw, str) else ""
+        if not name:
+            raise Unprocessable("original_name: a clip needs a name (not blank or invisible characters only)")
     with write_transaction(session):
         video = get_video(session, video_id=video_id)
         if name is not None:

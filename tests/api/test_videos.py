@@ -272,7 +272,8 @@ def test_rename(client: TestClient, tiny_mp4: Path) -> None:
     assert client.get(f"/api/videos/{vid}").json()["original_name"] == "Ann 12-3 free throws.mp4"
     assert client.patch(f"/api/videos/{vid}", json={"player": "Ann"}).json()["original_name"] == \
         "Ann 12-3 free throws.mp4"  # other tags leave the name alone
-    for blank in ("", "   ", " . ", None):
+    # Blank, or blank once the invisible characters are dropped (zero-width space/joiner, BOM, bidi marks).
+    for blank in ("", "   ", " . ", None, "\u200b", "\u200b\u200d\ufeff", " \u202e\u2066 . \u200c"):
         r = client.patch(f"/api/videos/{vid}", json={"original_name": blank})
         assert r.status_code == 422, (blank, r.text)
         assert "name" in r.json()["detail"]
