@@ -19,9 +19,9 @@ What is asserted (facts, not tuned to pass; docs/release-model.md):
 - the cost of pose per shot is in the result document.
 
 The shipped detector picks the outdoor ball (dark against the sky) up at frame 100, three frames
-after the release, and a reported release frame is an observed frame: the outdoor release test is a
-strict xfail until the track reaches back to the release (it then fails loudly and becomes a plain
-test). The hand-reach bound puts the release time there (half a frame before 97) all the same.
+after the release; the hand-reach bound puts the release time half a frame before 97 all the same, and
+the reported release frame is the first video frame at or after the release time, observed or not
+(docs/result-format.md): the release frame and time must agree (asserted for both clips).
 """
 
 from __future__ import annotations
@@ -44,12 +44,7 @@ pytestmark = [
     pytest.mark.timeout(300),
 ]
 
-OUTDOOR_TRACK_STARTS_LATE = pytest.mark.xfail(
-    strict=True, reason="known: the shipped detector picks the outdoor ball up at frame 100, 3 frames after "
-    "the release, and a release frame is an observed frame (docs/release-model.md)")
 BOTH = [pytest.param(INDOOR, id="indoor"), pytest.param(OUTDOOR, id="outdoor")]
-RELEASE_CLIPS = [pytest.param(INDOOR, id="indoor"),
-                 pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_TRACK_STARTS_LATE)]
 
 
 def _result(name: str) -> dict[str, Any]:
@@ -82,6 +77,12 @@ def _check_release(shot: dict[str, Any], name: str) -> None:
     frame, tol = RELEASE_BY_EYE[name]
     rel = shot["release"]
     assert abs(rel["frame"] - frame) <= tol, f"{name}: release {rel} vs judged {frame} +- {tol}"
+    # the release frame is the first frame at or after the release time, on the track's time base
+    times = sorted((o["frame"], o["time_s"]) for o in shot["observations"])
+    fps = (times[-1][0] - times[0][0]) / (times[-1][1] - times[0][1])
+    at = times[0][0] + (rel["time_s"] - times[0][1]) * fps   # the release time in frames
+    assert rel["frame"] - 1 < at + 1e-6 and at <= rel["frame"] + 1e-6, \
+        f"{name}: release frame {rel['frame']} does not hold the release time ({at:.2f} frames)"
     assert shot.get("wrist"), f"{name}: no wrist track in the shot (pose found no wrist near the ball)"
 
 
@@ -101,7 +102,7 @@ def _check_wrist(shot: dict[str, Any], name: str) -> None:
         f"{name}: wrist-ball distances (ball radii) {dist}"
 
 
-@pytest.mark.parametrize("name", RELEASE_CLIPS)
+@pytest.mark.parametrize("name", BOTH)
 def test_hybrid_release_within_the_judged_tolerance(name: str) -> None:
     _check_release(the_shot(_result(name), name), name)
 

@@ -71,6 +71,26 @@ def test_track_that_starts_in_free_flight() -> None:
     assert r.confidence <= 0.5
 
 
+def test_release_frame_is_the_first_frame_at_or_after_the_release_time_observed_or_not() -> None:
+    fps = 30.0
+    # observed frames 100-104 and 108-110 (an unbridged gap), times from frame 0 at 0 s
+    obs = [Observation(f, f / fps, 10.0 * f, 5.0, 8.0) for f in [*range(100, 105), *range(108, 111)]]
+    at = release.frame_at_or_after
+    assert at(obs, 96.5 / fps, fps) == 97        # before the track: frames nobody measured
+    assert at(obs, 97.0 / fps, fps) == 97        # on a frame: that frame
+    assert at(obs, 102.2 / fps, fps) == 103
+    assert at(obs, 105.4 / fps, fps) == 106      # inside the gap
+    assert at(obs, 108.0 / fps, fps) == 108
+    # find_release: the frame holds the time, and the fit starts at the first observation after it
+    geom = fh.lab_geometry()
+    shot = fh.make_shot(geom, np.random.default_rng(4), noise_px=1.0)
+    obs = shot.flight.observations
+    r = find_release(shot.flight, geom.fps)
+    frame_time = obs[0].time_s + (r.frame - obs[0].frame) / geom.fps
+    assert frame_time - 1.0 / geom.fps < r.time_s <= frame_time + 1e-9
+    assert obs[r.first_flight_index].time_s >= r.time_s - 1e-9 > obs[r.first_flight_index - 1].time_s
+
+
 def test_predicted_samples_are_ignored() -> None:
     geom = fh.lab_geometry()
     shot = fh.make_shot(geom, np.random.default_rng(4), noise_px=1.0)

@@ -75,7 +75,10 @@ def test_hybrid_answer_later_than_the_reach_is_moved_to_it_but_a_sharp_change_po
     # a gap of 3 frames without a confident wrist: the middle of it, and less sure
     gappy = WristTrack(frames=wrist.frames, uv=wrist.uv, conf=np.where((wrist.frames >= 10) & (wrist.frames < 12), 0.1, 1.0))
     out3 = rn.refine_release(fl, fading, gappy, read, model, fps=60.0, kinematic=fading)
-    assert out3.frame == 12 and out3.time_s == pytest.approx(10.5 / 60) and out3.confidence < 0.5
+    assert out3.time_s == pytest.approx(10.5 / 60) and out3.confidence < 0.5
+    # the release frame is the first frame at or after the release time (docs/result-format.md), and
+    # the fit's first observation with it
+    assert out3.frame == 11 and fl.observations[out3.first_flight_index].frame == 11
     # an earlier answer is within the bound: unchanged
     early = Release(frame=10, time_s=10 / 60, confidence=0.3, method="kinematic:fading", first_flight_index=10)
     assert rn.refine_release(fl, early, wrist, read, model, fps=60.0, kinematic=early) is early

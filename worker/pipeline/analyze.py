@@ -110,7 +110,9 @@ def _bounce_reason(flight: Flight, rel: Release) -> str | None:
     release (the clip begins at the set point) has nothing to compare and passes.
     """
     i = rel.first_flight_index
-    before = [o for o in flight.observations[max(0, i - 4):i] if rel.frame - o.frame <= 5]
+    # the first free-flight observation (the release frame itself may be one nobody measured)
+    f0 = flight.observations[min(i, len(flight.observations) - 1)].frame
+    before = [o for o in flight.observations[max(0, i - 4):i] if f0 - o.frame <= 5]
     after = list(flight.observations[i:i + 4])
     v_pre, v_post = _image_velocity(before), _image_velocity(after)
     if v_pre is None or v_post is None:

@@ -29,11 +29,12 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from .types import Flight, Release, WristTrack
+from .types import Flight, Observation, Release, WristTrack
 
 logger = logging.getLogger(__name__)
 
@@ -341,6 +342,25 @@ def _wrist_release_time(flight: Flight, fps: float, wrist: WristTrack) -> float 
     return None
 
 
+def frame_at_or_after(observations: Sequence[Observation], time_s: float, fps: float) -> int:
+    """The first video frame whose time is at or after ``time_s``: a release's ``frame``.
+
+    Observed or not: a release found between two observations (a gap the tracker did not bridge, the
+    frames before a track picked the ball up only in flight) lies in a frame nobody measured, and the
+    release frame must not contradict the release time (docs/result-format.md). Frame times come from
+    the nearest observation at or before ``time_s`` (the first one when none is), stepping ``1 / fps``.
+    """
+    if not observations:
+        raise ValueError("no observations")
+    anchor = observations[0]
+    for o in observations:
+        if o.time_s <= time_s + 1e-9:
+            anchor = o
+        else:
+            break
+    return int(anchor.frame + math.ceil((time_s - anchor.time_s) * fps - 1e-6))
+
+
 def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) -> Release:
     """The release of one flight: its first free-flight frame and the (sub-frame) release time.
 
@@ -353,9 +373,10 @@ def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) ->
             apart from it) and breaks ties when the ball alone cannot time the release.
 
     Returns:
-        Release with ``frame`` = the first observation at or after the release time,
-        ``time_s`` = the change point (sub-frame), ``confidence`` in [0, 1], ``method`` and
-        ``first_flight_index`` (index into flight.observations); a :class:`KinematicRelease` whose
+        Release with ``frame`` = the first video frame at or after the release time (observed or
+        not, :func:`frame_at_or_after`), ``time_s`` = the change point (sub-frame), ``confidence`` in
+        [0, 1], ``method`` and ``first_flight_index`` (index into flight.observations: the first
+        observation at or after the release time); a :class:`KinematicRelease` whose
         ``time_sigma_s`` is the 1-sigma of the time from the change-point profile.
     """
     obs = flight.observations
@@ -405,7 +426,7 @@ def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) ->
     first = next((i for i, o in enumerate(obs) if o.time_s >= t_r - 1e-9), len(obs) - 1)
     logger.debug("release at %.4f s (frame %d), sigma %.1f ms, method %s", t_r, obs[first].frame,
                  (detail.time_sigma_s * 1e3) if detail else float("nan"), method)
-    return KinematicRelease(frame=obs[first].frame, time_s=t_r, confidence=float(round(conf, 3)),
+    return KinematicRelease(frame=frame_at_or_after(obs, t_r, fps), time_s=t_r, confidence=float(round(conf, 3)),
                             method=method, first_flight_index=first, time_sigma_s=float(sig_t))
 
 

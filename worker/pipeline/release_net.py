@@ -434,20 +434,24 @@ def refine_release(flight: Flight, candidate: Release, wrist: WristTrack | None,
 def _release_at(flight: Flight, base: Release, frame: int, fps: float, frac: float, confidence: float,
                 method: str, sigma_frames: float = 0.5) -> Release:
     """``base`` moved to ``frame``: the release time ``(1 - frac)`` of a frame before that frame
-    (on the flight's own time base), good to ``sigma_frames``; the frame snaps to the first
-    observation at or after it."""
+    (on the flight's own time base), good to ``sigma_frames``; the release frame is the first video
+    frame at or after that time (observed or not, ``release.frame_at_or_after``), the first flight
+    index the first observation at or after it."""
+    from .release import frame_at_or_after
+
     obs = flight.observations
     # time of a frame on the flight's own time base (its first observation anchors it)
     t_frame = obs[0].time_s + (frame - obs[0].frame) / fps
     time_s = t_frame - (1.0 - frac) / fps
-    first = next((i for i, o in enumerate(obs) if o.frame >= frame), len(obs) - 1)
+    first = next((i for i, o in enumerate(obs) if o.time_s >= time_s - 1e-9), len(obs) - 1)
+    rel_frame = frame_at_or_after(obs, time_s, fps)
     if hasattr(base, "time_sigma_s"):
         # keep the candidate's dataclass (KinematicRelease) so the fit's timing covariance still has
         # a value (the net's frame is good to about half a frame)
         kw: dict[str, Any] = {"time_sigma_s": sigma_frames / fps}
-        return replace(base, frame=int(obs[first].frame), time_s=float(time_s), confidence=confidence,
+        return replace(base, frame=rel_frame, time_s=float(time_s), confidence=confidence,
                        method=method, first_flight_index=first, **kw)
-    return Release(frame=int(obs[first].frame), time_s=float(time_s), confidence=confidence, method=method,
+    return Release(frame=rel_frame, time_s=float(time_s), confidence=confidence, method=method,
                    first_flight_index=first)
 
 
