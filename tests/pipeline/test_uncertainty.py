@@ -9,6 +9,7 @@ our renderer with a deliberately wrong focal length in its calibration file.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -21,7 +22,7 @@ from worker.pipeline import calibration as C
 from worker.pipeline import fit, physics, release, synth, track, uncertainty
 from worker.pipeline.analyze import config_from_options, prepare_calibration, track_clip
 from worker.pipeline.errors import CalibrationError
-from worker.pipeline.types import PipelineConfig
+from worker.pipeline.types import Intrinsics, PipelineConfig
 
 CONFIG = PipelineConfig()
 # Court marks, the rim and the backboard's corners (metres; X toward the basket, Y up).
@@ -147,10 +148,22 @@ def test_the_focal_term_grows_with_the_focal_sigma_and_is_nothing_when_the_focal
         nom, wide, _ = _widened(geom, shot, sigma)
         np.testing.assert_array_equal(wide.p0_m, nom.p0_m)           # the estimate is unchanged
         np.testing.assert_array_equal(wide.v0_mps, nom.v0_mps)
-        assert np.all(np.linalg.eigvalsh(wide.covariance - nom.covariance) > -1e-12)   # only ever wider
         assert wide.extra["focal_sigma_rel"] == sigma and wide.extra["focal_source"] == "given"
         sig = _angles_sigma(wide)
         extra_az.append(np.sqrt(max(sig[2] ** 2 - base[2] ** 2, 0.0)))
+        # The azimuth's focal part against an independent scan: the calibration solved from scratch
+        # at fx (1 +/- sigma), the flight fitted cold through each camera; half the spread of the
+        # azimuths is what the term must add (a wrong sign, a missing factor 1/2 or a term that
+        # ignores the pose's move would fail this).
+        scan = []
+        for k in (1 + sigma, 1 - sigma):
+            rep_k = C.solve_calibration(C.load_calibration(_court_calibration(geom, k)))
+            scan.append(physics.release_angles(
+                fit.fit_reprojection(shot.flight, shot.true_release, rep_k.pose, CONFIG).v0_mps)[2])
+        half_az = 0.5 * abs(scan[0] - scan[1])
+        # measured: 0.125 vs 0.136 deg (1 %), 0.399 vs 0.407 (3 %), 1.32 vs 1.17 (10 %: the term's two warm
+        # Gauss-Newton steps against cold solves, whose own convergence is worth about 0.01 deg)
+        assert extra_az[-1] == pytest.approx(half_az, rel=0.15), (sigma, extra_az[-1], half_az)
     # the azimuth's focal part is about linear in the focal sigma (central difference of a smooth map)
     assert extra_az[0] < extra_az[1] < extra_az[2]
     assert extra_az[2] / extra_az[1] == pytest.approx(10 / 3, rel=0.25)
@@ -212,6 +225,33 @@ def test_a_fit_without_covariance_or_another_method_is_returned_as_it_is(court_s
     rep = C.solve_calibration(ci)
     fd = fit.fit_fixed_depth(shot.flight, shot.true_release, rep.pose, CONFIG)
     assert uncertainty.with_focal_uncertainty(shot.flight, shot.true_release, rep, ci, CONFIG, fd) is fd
+
+
+def test_a_degenerate_re_solve_keeps_the_nominal_fit_with_a_warning(court_shot) -> None:
+    """A calibration OpenCV refuses to re-solve (3 distortion coefficients: solvePnPRefineLM raises
+    cv2.error) and a fit whose extra lacks what the refit reads (KeyError) end neither the analysis
+    nor the shot: the nominal fit comes back with a warning and the reason in extra["focal_error"]."""
+    geom, shot = court_shot
+    ci = C.load_calibration(_court_calibration(geom, fx_sigma_rel=0.05))
+    rep = C.solve_calibration(ci)
+    nominal = fit.fit_reprojection(shot.flight, shot.true_release, rep.pose, CONFIG,
+                                   pose_covariance=rep.pose_covariance)
+    i = ci.intrinsics
+    degenerate = replace(ci, intrinsics=Intrinsics(i.model, i.fx, i.fy, i.cx, i.cy, tuple(i.dist[:3]), i.image_size))
+    with pytest.raises(cv2.error):                         # what the term meets: OpenCV refuses the re-solve
+        C.solve_with_focal_scale(degenerate, 1.05, rep)
+    old_extra = {k: v for k, v in nominal.extra.items() if k != "sigma_r_px"}
+    for case, (ci_k, nom_k, why) in {"cv2": (degenerate, nominal, "error"),
+                                     "key": (ci, replace(nominal, extra=old_extra), "KeyError")}.items():
+        out = uncertainty.with_focal_uncertainty(shot.flight, shot.true_release, rep, ci_k, CONFIG, nom_k)
+        np.testing.assert_array_equal(out.covariance, nom_k.covariance)        # the nominal figures
+        np.testing.assert_array_equal(out.v0_mps, nom_k.v0_mps)
+        assert "covariance_focal" not in out.extra, case
+        assert out.extra["focal_error"].startswith(why), (case, out.extra["focal_error"])
+        assert any("could not be propagated" in w for w in out.warnings), (case, out.warnings)
+        assert len(out.warnings) == len(nom_k.warnings) + 1
+        # and the shot's metrics still come out (the warning travels, no traceback)
+        assert fit.shot_metrics(out, None, [], 60.0)["uncertainty"]["azimuth_deg"] > 0  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ import math
 import time
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from . import calibration, fit
@@ -52,12 +53,14 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
         ci: the parsed calibration it was solved from.
         nominal: the reprojection fit through ``report.pose``.
         sigma_rel: the focal length's relative 1-sigma (default ``report.focal_sigma_rel``).
-        info: when given, filled with ``steps`` and ``evaluations`` of the two refits (summed).
+        info: when given, filled with ``steps`` and ``evaluations`` of the two refits (summed), or
+            with ``error`` (why) when the term could not be computed.
 
     Returns:
         d d^T with d = (x(+s) - x(-s)) / 2, x = (p0, v0) refitted through the calibration re-solved at
         fx (1 + s) and fx (1 - s); None when there is nothing to add (no sigma, not a reprojection fit)
-        or a re-solve fails.
+        or a re-solve or refit fails (a degenerate calibration: OpenCV refuses its re-solve; a fit
+        without the extras the refit needs): never raises for those, the shot keeps its nominal fit.
     """
     s = float(report.focal_sigma_rel if sigma_rel is None else sigma_rel)
     if not math.isfinite(s) or s < MIN_FOCAL_SIGMA_REL or nominal.method != "reprojection":
@@ -71,13 +74,22 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
             p0, v0 = fit.refit_with_pose(nominal, flight, release, rep.pose, info=one)
             steps, evaluations = steps + one["steps"], evaluations + one["evaluations"]
             states.append(np.concatenate([p0, v0]))
-    except (PipelineError, np.linalg.LinAlgError, ValueError) as exc:
-        log.info("focal-length term not computed: %s", exc)
+    except (PipelineError, np.linalg.LinAlgError, ValueError, cv2.error, KeyError) as exc:
+        # cv2.error: solvePnPRefineLM refuses a degenerate re-solve; KeyError: a fit whose extra lacks
+        # what refit_with_pose reads (made by another version). Either way the shot keeps its nominal
+        # fit and says so (with_focal_uncertainty's warning), rather than ending the analysis.
+        why = str(exc).strip().splitlines()[-1] if str(exc).strip() else ""
+        why = f"{type(exc).__name__}: {why}"[:200]
+        log.warning("focal-length term not computed: %s", why)
+        if info is not None:
+            info["error"] = why
         return None
     if info is not None:
         info.update(steps=steps, evaluations=evaluations)
     d = 0.5 * (states[0] - states[1])
     if not np.all(np.isfinite(d)):
+        if info is not None:
+            info["error"] = "the refitted states are not finite"
         return None
     return np.outer(d, d)
 
@@ -100,7 +112,8 @@ def with_focal_uncertainty(flight: Flight, release: Release, report: Calibration
         ``focal_sigma_rel``, ``focal_source``, ``focal_ms`` (the term's cost), ``focal_steps`` and
         ``focal_evaluations`` (the two refits' Gauss-Newton steps and flight integrations, each
         step also one Jacobian of one batched integration). A shot whose term
-        cannot be computed is returned unchanged with a warning.
+        cannot be computed (a degenerate re-solve, a refit that fails) keeps its nominal state and
+        covariance with a warning, and ``extra["focal_error"]`` says why.
     """
     del config
     cov = np.asarray(nominal.covariance, dtype=np.float64)
@@ -118,6 +131,8 @@ def with_focal_uncertainty(flight: Flight, release: Release, report: Calibration
                  covariance_no_focal=cov, focal_steps=work.get("steps", 0),
                  focal_evaluations=work.get("evaluations", 0))
     if term is None:
+        if "error" in work:
+            extra["focal_error"] = work["error"]
         return replace(nominal, extra=extra, warnings=nominal.warnings + (
             f"the focal length's uncertainty (+/-{100 * s:.0f} %) could not be propagated: the "
             "uncertainties assume an exact focal length",))
