@@ -102,6 +102,26 @@ def test_an_estimated_focal_carries_its_own_sigma_smaller_than_the_presets() -> 
     assert C.load_calibration(doc2).focal_sigma_rel > ci.focal_sigma_rel
 
 
+def test_a_stated_sigma_next_to_an_estimate_gives_the_larger_and_round_trips() -> None:
+    """estimate_focal with fx_sigma_rel: the larger of the fit's sigma and the stated one (the fitted
+    fx's sigma cannot be narrowed by a statement, a wider statement is kept); source 'estimated';
+    calibration_to_dict writes that back and it reloads unchanged."""
+    doc = _court_calibration(fh.court_geometry())
+    doc["intrinsics"] = {"preset": "phone-main-1080p", "estimate_focal": True}
+    fitted = C.load_calibration(doc)
+    own = fitted.focal_sigma_rel
+    assert fitted.focal_source == "estimated" and 1e-4 < own < 0.05
+    for stated, expected in ((0.2, 0.2), (0.0, own), (own / 2, own)):
+        doc["intrinsics"] = {"preset": "phone-main-1080p", "estimate_focal": True, "fx_sigma_rel": stated}
+        ci = C.load_calibration(doc)
+        assert ci.intrinsics.fx == fitted.intrinsics.fx                  # the statement does not move the fit
+        assert (ci.focal_source, ci.focal_sigma_rel) == ("estimated", pytest.approx(expected)), stated
+        written = C.calibration_to_dict(ci)
+        assert written["intrinsics"]["fx_sigma_rel"] == pytest.approx(expected)
+        assert C.load_calibration(written) == ci
+        assert C.solve_calibration(ci).focal_sigma_rel == pytest.approx(expected)
+
+
 def test_a_pose_re_solved_at_another_focal_moves_the_camera_along_its_axis() -> None:
     geom = fh.court_geometry()
     ci = C.load_calibration(_court_calibration(geom))

@@ -390,7 +390,15 @@ def load_calibration(src: str | Path | Mapping[str, Any], video_size: tuple[int,
             raise _fail("intrinsics.estimate_focal must be true or false")
         intr, est_sigma = _estimate_focal(intr, points, handedness)  # type: ignore[arg-type]
         if est_sigma is not None:
-            focal_sigma, focal_source = est_sigma, "estimated"
+            # An explicit fx_sigma_rel next to estimate_focal: the larger of the two. The fit's sigma
+            # is the least the clicks allow for the value actually used (the fitted one, not the
+            # user's), so a smaller statement (0 = "exact") cannot narrow it; a larger one says what
+            # the fit cannot see (a stabiliser or zoom that changes fx between the clicked frame and
+            # the shot) and widens it. The source stays "estimated" (the fx is the fit's), and
+            # calibration_to_dict writes this sigma back, which reloads as it is.
+            stated = intr_src.get("fx_sigma_rel") is not None
+            focal_sigma = max(est_sigma, focal_sigma) if stated else est_sigma
+            focal_source = "estimated"
     readout = doc.get("rolling_shutter_readout_s", 0.0)
     if isinstance(readout, bool) or not isinstance(readout, int | float) or not 0.0 <= float(readout) < 0.1:
         raise _fail("rolling_shutter_readout_s must be a number of seconds in [0, 0.1) (first to last "
@@ -406,7 +414,9 @@ def _focal_prior(intr_src: Any) -> tuple[float, str]:
 
     A preset: its documented tolerance; a Gyroflow profile: GYROFLOW_FOCAL_SIGMA_REL; numbers typed
     in: GIVEN_FOCAL_SIGMA_REL. ``intrinsics.fx_sigma_rel`` (a fraction, 0.01 = 1 %) overrides any of
-    them; ``intrinsics.fx_source`` (written back by ``calibration_to_dict``) names the source.
+    them; ``intrinsics.fx_source`` (written back by ``calibration_to_dict``) names the source. With
+    ``estimate_focal`` the fit's own sigma replaces this one, or the larger of the two when
+    ``fx_sigma_rel`` is stated (``load_calibration``).
     """
     if isinstance(intr_src, str):
         if intr_src.lower().endswith(".json"):
