@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from worker.pipeline import calibration as C
+from worker.pipeline import lens_presets
 from worker.pipeline.errors import CalibrationError, HandednessError
 from worker.pipeline.types import CameraPose, Intrinsics
 
@@ -373,6 +374,21 @@ def test_presets_load_and_scale() -> None:
     doc["intrinsics"] = {"preset": "nokia"}
     with pytest.raises(CalibrationError, match="known presets"):
         C.load_calibration(doc)
+
+
+def test_every_preset_states_its_focal_tolerance_and_description() -> None:
+    """A preset added without a tolerance or description fails here, not in a user's job."""
+    names = lens_presets.preset_names()
+    assert names
+    for name in names:
+        assert name in lens_presets.FOCAL_SIGMA_REL, f"{name}: add its FOCAL_SIGMA_REL entry"
+        assert 0.0 < lens_presets.FOCAL_SIGMA_REL[name] < 0.5, name
+        assert lens_presets.focal_sigma_rel(name.upper().replace("-", "_")) == lens_presets.FOCAL_SIGMA_REL[name]
+        assert lens_presets.DESCRIPTIONS.get(name), f"{name}: add its description"
+    assert set(lens_presets.FOCAL_SIGMA_REL) == set(names)      # no tolerance for a preset that is gone
+    assert lens_presets.DEFAULT_FOCAL_SIGMA_REL >= max(lens_presets.FOCAL_SIGMA_REL.values())
+    with pytest.raises(CalibrationError, match="unknown lens preset"):
+        lens_presets.focal_sigma_rel("no-such-camera")
 
 
 def test_fisheye_solve_matches_pinhole_accuracy() -> None:

@@ -53,12 +53,18 @@ _PRESETS: dict[str, Intrinsics] = {
         dist=(0.0, 0.0, 0.0, 0.0, 0.0), image_size=(1920, 1080)),
 }
 
-# Relative 1-sigma of each preset's fx (and fy): see the module docstring.
+# Relative 1-sigma of each preset's fx (and fy): see the module docstring. Every preset has one
+# (tests/pipeline/test_calibration.py checks it); a preset added without one gets
+# DEFAULT_FOCAL_SIGMA_REL rather than ending a user's job with a KeyError.
 FOCAL_SIGMA_REL: dict[str, float] = {
     "gopro-hero7-black-linear-1080p": 0.03,
     "gopro-hero7-black-linear-4k": 0.03,
     "phone-main-1080p": 0.10,
 }
+
+# A preset without a stated tolerance: the widest of ours (the phone's 10 %), since a preset's
+# focal length is a guess until someone has checked it; too wide only costs precision shown.
+DEFAULT_FOCAL_SIGMA_REL = 0.10
 
 # One-line descriptions for a UI's drop-down and for error messages.
 DESCRIPTIONS: dict[str, str] = {
@@ -78,9 +84,12 @@ def _key(name: str) -> str:
 
 
 def focal_sigma_rel(name: str) -> float:
-    """Relative 1-sigma of a preset's focal length (``get_preset``'s name rules; unknown: raises)."""
+    """Relative 1-sigma of a preset's focal length (``get_preset``'s name rules; unknown: raises).
+
+    A known preset without an entry in FOCAL_SIGMA_REL gets DEFAULT_FOCAL_SIGMA_REL.
+    """
     get_preset(name)
-    return FOCAL_SIGMA_REL[_key(name)]
+    return FOCAL_SIGMA_REL.get(_key(name), DEFAULT_FOCAL_SIGMA_REL)
 
 
 def get_preset(name: str) -> Intrinsics:
