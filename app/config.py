@@ -13,6 +13,8 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 GIB = 1024**3
+#: The models shipped with the engine (worker/models: release_net.onnx, the converted BlazePose).
+SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "worker" / "models"
 
 
 class Settings(BaseSettings):
@@ -34,6 +36,9 @@ class Settings(BaseSettings):
         enable_fault_injection: honour ``options._fault`` in jobs (tests only).
         max_video_width, max_video_height: largest frame accepted (pixels).
         max_duration_s: longest video accepted (seconds); max_fps: highest frame rate accepted.
+        models_dir: the folder of model files API clients may name in job options (``ball_model``,
+            ``pose_model``, ``release_model``); default ``{data_dir}/models``. The project's shipped
+            ``worker/models`` folder is always allowed too (``model_dirs``).
     """
 
     model_config = SettingsConfigDict(env_prefix="MONOSHOT_", extra="ignore")
@@ -58,6 +63,7 @@ class Settings(BaseSettings):
     max_video_height: int = Field(default=4096, gt=0)
     max_duration_s: float = Field(default=1800.0, gt=0)
     max_fps: float = Field(default=1000.0, gt=0)
+    models_dir: Path | None = None
 
     @field_validator("api_token")
     @classmethod
@@ -72,6 +78,8 @@ class Settings(BaseSettings):
     def _derived(self) -> Settings:
         if not self.database_url:
             self.database_url = f"sqlite:///{self.data_dir}/monoshot.db"
+        if self.models_dir is None:
+            self.models_dir = self.data_dir / "models"
         if self.heartbeat_seconds <= 0:
             self.heartbeat_seconds = self.lease_seconds / 3.0
         return self
@@ -91,6 +99,12 @@ class Settings(BaseSettings):
     def cache_dir(self) -> Path:
         """Derived files (frame JPEGs) that may be deleted at any time."""
         return self.data_dir / "cache"
+
+    @property
+    def model_dirs(self) -> tuple[Path, ...]:
+        """Where a job's model options may point: ``models_dir`` and the shipped ``worker/models``."""
+        assert self.models_dir is not None  # set by _derived
+        return (self.models_dir, SHIPPED_MODELS_DIR)
 
     @property
     def is_sqlite(self) -> bool:

@@ -7,6 +7,7 @@ import io
 import json
 import logging
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import func, select
@@ -55,7 +56,40 @@ def _check_options(options: Mapping[str, Any], settings: Settings, *, item: int 
         config_from_options(opts)
     except OptionError as exc:
         raise Unprocessable(f"{where}{exc}", code=exc.code, option=exc.option, known=exc.known, **extra) from exc
+    for option in MODEL_OPTIONS:
+        if opts.get(option) is not None:
+            opts[option] = _service_model(option, opts[option], settings, where=where, extra=extra)
     return opts
+
+
+#: Job options that name a model file, and the names each accepts besides a file (pose.open_estimator).
+MODEL_OPTIONS: dict[str, tuple[str, ...]] = {"ball_model": (), "pose_model": ("blazepose",), "release_model": ()}
+
+
+def _service_model(option: str, value: str, settings: Settings, *, where: str, extra: dict[str, Any]) -> str:
+    """A model option from an API client -> what the worker opens: a known name as it is, or the
+    resolved path of a file inside one of ``settings.model_dirs`` (a bare file name, or a path that
+    resolves inside such a folder: no ``..``, no symlink out). Anything else is the same 422 whether
+    or not the file exists elsewhere on the server (the service is no oracle for its file system);
+    the CLI, run by the machine's own user, takes any path."""
+    names = MODEL_OPTIONS[option]
+    if value in names:
+        return value
+    given = Path(value)
+    if value and ".." not in given.parts and "\x00" not in value:
+        for folder in settings.model_dirs:
+            try:
+                base = folder.resolve()
+                candidate = (given if given.is_absolute() else base / given).resolve()
+                if candidate.is_relative_to(base) and candidate.is_file():
+                    return str(candidate)
+            except (OSError, ValueError, RuntimeError):
+                continue
+    known = " or ".join(repr(n) for n in names)
+    allowed = (known + " or " if known else "") + "the name of a model file in the service's models folder"
+    shown = value if len(value) <= 40 else value[:37] + "..."
+    raise Unprocessable(f"{where}option '{option}' must be {allowed} (MONOSHOT_MODELS_DIR), not {shown!r}",
+                        code="bad_option", option=option, known=list(names), **extra)
 
 
 def submit_job(session: Session, *, video_id: str, calibration_id: str, options: Mapping[str, Any],
@@ -64,7 +98,8 @@ def submit_job(session: Session, *, video_id: str, calibration_id: str, options:
 
     Raises:
         Unprocessable: unknown video/calibration, a bad key, an option the engine refuses (unknown,
-            wrong type; the body names it in ``option`` with the ``known`` ones), or test-only options.
+            wrong type, out of range; the body names it in ``option`` with the ``known`` ones), a model
+            option that is no known name or file of the models folder, or test-only options.
         Conflict: the Idempotency-Key was used for a different request.
     """
     if idempotency_key is not None and not (0 < len(idempotency_key) <= MAX_IDEMPOTENCY_KEY_CHARS):
@@ -86,13 +121,14 @@ def submit_batch(session: Session, *, items: Sequence[Mapping[str, Any]], settin
     All or nothing, as for unknown ids: one item with a bad option is a 422 naming it (``item``, its
     index) and nothing is queued."""
     rows = []
-    accepted: set[str] = set()  # the items of a batch mostly share their options: check each set once
+    # The items of a batch mostly share their options: check each set once (model paths resolved).
+    accepted: dict[str, dict[str, Any]] = {}
     for n, it in enumerate(items):
         options = dict(it.get("options") or {})
         key = json.dumps(options, sort_keys=True, default=repr)
         if key not in accepted:
-            _check_options(options, settings, item=n)
-            accepted.add(key)
+            accepted[key] = _check_options(options, settings, item=n)
+        options = dict(accepted[key])
         rows.append({"video_id": it["video_id"], "calibration_id": it["calibration_id"], "options": options})
     with write_transaction(session):
         _check_refs(session, (r["video_id"] for r in rows), (r["calibration_id"] for r in rows))

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import csv
 import io
+import shutil
 import time
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -85,7 +87,11 @@ def test_fault_option_refused_unless_enabled(client: TestClient, refs: dict[str,
     ({"physics": {"cd": "abc"}}, "physics.cd", "option 'physics.cd' must be a number, not 'abc'"),
     ({"max_bridge_frames": "5"}, "max_bridge_frames", "must be an integer"),
     ({"physics": "heavy"}, "physics", "option 'physics' must be an object"),
-], ids=["typo", "bad-method", "physics-type", "int-type", "physics-not-object"])
+    ({"physics": {"radius_m": 0}}, "physics.radius_m", "option 'physics.radius_m' must be greater than 0 and at "
+                                                       "most 0.5 (metres), not 0"),
+    ({"conf_threshold": 7}, "conf_threshold", "must be greater than 0 and at most 1 (a detector score), not 7"),
+    ({"max_bridge_frames": -3}, "max_bridge_frames", "must be at least 0 and at most 1000 (frames), not -3"),
+], ids=["typo", "bad-method", "physics-type", "int-type", "physics-not-object", "radius-0", "conf-7", "bridge-neg"])
 def test_bad_options_refused_at_submit(client: TestClient, refs: dict[str, str], options: dict, option: str,
                                        needle: str) -> None:
     r = client.post("/api/jobs", json={**refs, "options": options}, headers={"Idempotency-Key": "k-" + option})
@@ -102,6 +108,74 @@ def test_bad_options_refused_at_submit(client: TestClient, refs: dict[str, str],
     assert ok.status_code == 202, ok.text
     assert client.get(f"/api/jobs/{ok.json()['id']}").json()["options"] == {"method": "fixed-depth",
                                                                              "physics": {"cd": 0.5}}
+
+
+def _model_refused(client: TestClient, refs: dict[str, str], option: str, value: str) -> str:
+    r = client.post("/api/jobs", json={**refs, "options": {option: value}})
+    assert r.status_code == 422, (value, r.text)
+    assert r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    assert body["code"] == "bad_option" and body["option"] == option and "\n" not in body["detail"]
+    return body["detail"]
+
+
+def test_model_options_from_clients_stay_inside_the_models_folders(client: TestClient, refs: dict[str, str],
+                                                                   settings: Any, tmp_path: Path) -> None:
+    """A REST client names 'blazepose' or a file of the models folder (MONOSHOT_MODELS_DIR, default
+    <data_dir>/models, plus the shipped worker/models); any other server path is one and the same 422,
+    whether or not the file exists, so the API tells nothing about the server's files."""
+    assert settings.models_dir == settings.data_dir / "models"
+    models = settings.models_dir
+    models.mkdir(parents=True)
+    shipped = Path(__file__).resolve().parents[2] / "worker" / "models" / "release_net.onnx"
+    shutil.copyfile(shipped, models / "ball.onnx")
+    outside = tmp_path / "outside.onnx"
+    shutil.copyfile(shipped, outside)
+    (models / "escape.onnx").symlink_to(outside)
+
+    def stored(options: dict[str, Any]) -> dict[str, Any]:
+        r = client.post("/api/jobs", json={**refs, "options": options})
+        assert r.status_code == 202, r.text
+        return client.get(f"/api/jobs/{r.json()['id']}").json()["options"]
+
+    # Accepted: a bare name (resolved to the file the worker opens), a path inside, the shipped folder, a name.
+    assert stored({"ball_model": "ball.onnx"})["ball_model"] == str((models / "ball.onnx").resolve())
+    assert stored({"ball_model": str(models / "ball.onnx")})["ball_model"] == str((models / "ball.onnx").resolve())
+    assert stored({"release_model": "release_net.onnx"})["release_model"] == str(shipped)
+    assert stored({"pose_model": "blazepose"})["pose_model"] == "blazepose"
+    n_jobs = len(client.get("/api/jobs").json())
+
+    # Refused, with the same words for a file that exists and one that does not.
+    details = {}
+    for value in ("/etc/passwd", "/etc/no-such-file-here", str(outside), str(tmp_path / "missing.onnx"),
+                  "../outside.onnx", "../../../../etc/passwd", f"{models}/../../outside.onnx", "escape.onnx",
+                  "missing.onnx", "", "blazepose2"):
+        details[value] = _model_refused(client, refs, "pose_model", value)
+    for value, detail in details.items():
+        assert detail.replace(repr(value[:37] + "..." if len(value) > 40 else value), "X") == \
+            "option 'pose_model' must be 'blazepose' or the name of a model file in the service's models folder " \
+            "(MONOSHOT_MODELS_DIR), not X", detail
+    assert "blazepose" not in _model_refused(client, refs, "ball_model", "/etc/passwd")
+    assert "release_model" in _model_refused(client, refs, "release_model", str(outside))
+    assert len(client.get("/api/jobs").json()) == n_jobs  # nothing stored
+
+    # Batches: the same rule, and the stored options carry the resolved path.
+    items = [{**refs, "options": {"ball_model": "ball.onnx"}}] * 3
+    r = client.post("/api/batches", json={"items": items})
+    assert r.status_code == 202, r.text
+    job = client.get(f"/api/jobs/{r.json()['job_ids'][2]}").json()
+    assert job["options"]["ball_model"] == str((models / "ball.onnx").resolve())
+    r = client.post("/api/batches", json={"items": items + [{**refs, "options": {"ball_model": "/etc/passwd"}}]})
+    assert r.status_code == 422 and r.json()["item"] == 3 and r.json()["option"] == "ball_model"
+
+
+def test_models_dir_from_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from app.config import SHIPPED_MODELS_DIR, Settings
+
+    monkeypatch.setenv("MONOSHOT_MODELS_DIR", str(tmp_path / "m"))
+    s = Settings(data_dir=tmp_path / "d")
+    assert s.models_dir == tmp_path / "m" and s.model_dirs == (tmp_path / "m", SHIPPED_MODELS_DIR)
+    assert (SHIPPED_MODELS_DIR / "release_net.onnx").is_file()
 
 
 def test_options_must_be_an_object(client: TestClient, refs: dict[str, str]) -> None:
