@@ -1,6 +1,8 @@
 """A coach tidies the library in the browser: rename a clip, delete one after the page's confirmation
 (Keep / Escape keep it), delete one whose analysis is queued and one whose analysis is running (both
-cancelled first, then deleted).
+cancelled first, then deleted), and double-click Delete on a clip whose one queued analysis is older
+than a thousand finished ones (one dialog, one DELETE, no page error, the queued job found and
+cancelled).
 
 Real parts: clips rendered by ffmpeg and uploaded through the API, a real calibration solve, the API
 under uvicorn and a real worker (``python -m worker``) whose jobs hold the ``running`` state with the
@@ -67,7 +69,7 @@ def library(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Library]:
                                           "MONOSHOT_HEARTBEAT_SECONDS": "1"})
     try:
         videos = {}
-        for n, label in enumerate(("rename", "plain", "queued", "running")):
+        for n, label in enumerate(("rename", "plain", "queued", "running", "double")):
             clip = factories.make_mp4(tmp / "clips" / f"IMG_{n:04d}.mp4", size=(64 + 16 * n, 64))
             videos[label] = _upload(server, clip)["id"]
         status, cal = server.post_json("/api/calibrations", factories.calibration_body("side camera"))
@@ -194,3 +196,49 @@ def test_delete_cancels_queued_and_running_analyses_first(library: Library, page
                                                    "options": {"_fault": "sleep:0"}})
     assert status == 202, again
     _wait_state(server, again["id"], "succeeded")
+
+
+def test_double_click_on_delete_deletes_once(library: Library, page: Any) -> None:
+    """Both clicks land before the first one's job listing returns: the second must neither open the
+    dialog over itself (InvalidStateError) nor send a second DELETE. The clip's queued analysis is older
+    than 1001 cancelled ones, so a page of the newest 1000 jobs would miss it (and DELETE answer 409)."""
+    server = library.server
+    vid, other = library.videos["double"], library.videos["rename"]
+    # The one worker is held by a job on another clip, so the jobs below stay queued until cancelled.
+    status, holder = server.post_json("/api/jobs", {"video_id": other, "calibration_id": library.calibration_id,
+                                                    "options": {"_fault": "sleep:120"}})
+    assert status == 202, holder
+    _wait_state(server, holder["id"], "running")
+    status, queued = server.post_json("/api/jobs", {"video_id": vid, "calibration_id": library.calibration_id,
+                                                    "options": {"_fault": "sleep:0"}})
+    assert status == 202, queued
+    item = {"video_id": vid, "calibration_id": library.calibration_id, "options": {"_fault": "sleep:0"}}
+    status, batch = server.post_json("/api/batches", {"items": [item] * 1001})
+    assert status == 202, batch
+    t0 = time.monotonic()
+    for job_id in batch["job_ids"]:
+        assert _status(server, f"/api/jobs/{job_id}/cancel", "POST") == 200
+    print(f"\n[figure] 1001 cancels over HTTP: {time.monotonic() - t0:.1f} s")
+    newest = server.get_json(f"/api/jobs?video_id={vid}&limit=1000")
+    assert queued["id"] not in {j["id"] for j in newest}  # the old page of 1000 misses it
+    page.reload()
+
+    deletes: list[str] = []
+    page.on("request", lambda r: deletes.append(r.url) if r.method == "DELETE" else None)
+    row = _row(page, vid)
+    row.locator("button.delete-clip").dblclick()
+    page.locator("#delete-dialog").wait_for(state="visible")
+    assert page.locator("#delete-active").is_visible(), "the queued analysis must be found"
+    assert row.locator("button.delete-clip").is_disabled()
+    with page.expect_response(lambda r: r.url.endswith(f"/api/videos/{vid}") and r.request.method == "DELETE") as resp:
+        page.locator("#delete-confirm").click()
+    assert resp.value.status == 204
+    row.wait_for(state="detached", timeout=60_000)
+    page.wait_for_timeout(500)  # a second DELETE, if any, would be sent by now
+    assert deletes == [server.base_url + f"/api/videos/{vid}"], deletes
+    assert not page.locator("#delete-dialog").is_visible()
+    assert _status(server, f"/api/videos/{vid}") == 404
+    assert _status(server, f"/api/jobs/{queued['id']}") == 404
+    # Free the worker for whatever runs next.
+    assert _status(server, f"/api/jobs/{holder['id']}/cancel", "POST") == 200
+    _wait_state(server, holder["id"], "cancelled")

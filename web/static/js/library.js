@@ -161,6 +161,14 @@ for (const form of document.querySelectorAll("form.tags")) {
     } catch (err) { toast(`Tags not saved: ${err.message}`); }
   });
 }
+/** One operation (rename or delete) per clip at a time: its buttons are disabled while one runs, so a
+ *  double click neither sends a request twice nor opens the delete dialog over itself. */
+function setBusy(row, busy) {
+  if (busy) row.dataset.busy = "1"; else delete row.dataset.busy;
+  for (const b of row.querySelectorAll("button.rename, button.delete-clip, form.rename-form button")) b.disabled = busy;
+}
+const isBusy = (row) => row.dataset.busy === "1";
+
 // Rename: the name turns into a field; Enter or "Save name" saves, Escape or "Cancel" leaves it.
 function setupRename(row) {
   const videoId = row.dataset.videoId;
@@ -174,19 +182,27 @@ function setupRename(row) {
     input.focus(); input.select();
   };
   const close = () => { form.hidden = true; nameEl.hidden = false; button.hidden = false; button.focus(); };
-  button.addEventListener("click", open);
+  button.addEventListener("click", () => { if (!isBusy(row)) open(); });
   form.querySelector("button.cancel-rename").addEventListener("click", close);
   input.addEventListener("keydown", (ev) => { if (ev.key === "Escape") { ev.preventDefault(); close(); } });
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
+    if (isBusy(row)) return; // Enter pressed again while the name is being saved
     const name = input.value.trim();
     if (!name) { toast("A clip needs a name."); input.focus(); return; }
+    setBusy(row, true);
+    let saved = false;
     try {
       const video = await sendJSON("PATCH", `/api/videos/${encodeURIComponent(videoId)}`, { original_name: name });
       nameEl.textContent = video.original_name;
-      close();
+      saved = true;
       toast("Clip renamed.");
-    } catch (err) { toast(`Not renamed: ${err.message}`); }
+    } catch (err) {
+      toast(`Not renamed: ${err.message}`);
+    } finally {
+      setBusy(row, false);
+    }
+    if (saved) close(); else input.focus();
   });
 }
 
@@ -194,6 +210,7 @@ const deleteDialog = document.getElementById("delete-dialog");
 
 /** Ask in the page's own dialog; resolves true only for the "Delete" button (Escape keeps the clip). */
 function confirmDelete(name, active) {
+  if (deleteDialog.open) return Promise.resolve(false); // showModal on an open dialog throws
   document.getElementById("delete-name").textContent = name;
   document.getElementById("delete-active").hidden = !active;
   deleteDialog.returnValue = "";
@@ -225,13 +242,37 @@ async function stopJobs(jobs) {
   }
 }
 
+/** Every queued or running job of a clip: filtered by state on the server and paged (a clip with
+ *  thousands of finished analyses still has its one queued job found). */
+async function activeJobs(videoId) {
+  const PAGE = 1000; // the API's largest page
+  const found = [];
+  for (const state of ["queued", "running"]) {
+    for (let offset = 0; ; offset += PAGE) {
+      const page = await getJSON(`/api/jobs?video_id=${encodeURIComponent(videoId)}&state=${state}&limit=${PAGE}&offset=${offset}`);
+      found.push(...page);
+      if (page.length < PAGE) break;
+    }
+  }
+  return [...new Map(found.map((j) => [j.id, j])).values()]; // a job that moved on between pages counts once
+}
+
 async function deleteClip(row) {
+  if (isBusy(row)) return;
+  setBusy(row, true);
+  try {
+    await deleteClipSteps(row);
+  } finally {
+    if (row.isConnected) setBusy(row, false);
+  }
+}
+
+async function deleteClipSteps(row) {
   const videoId = row.dataset.videoId;
   const name = row.querySelector(".clip-name").textContent;
   let active = [];
   try {
-    const jobs = await getJSON(`/api/jobs?video_id=${encodeURIComponent(videoId)}&limit=1000`);
-    active = jobs.filter((j) => !TERMINAL.has(j.state));
+    active = await activeJobs(videoId);
   } catch (err) { toast(`Cannot delete: ${err.message}`); return; }
   if (!(await confirmDelete(name, active.length > 0))) return;
   row.classList.add("deleting");
@@ -254,7 +295,9 @@ async function deleteClip(row) {
 
 for (const row of document.querySelectorAll("#clip-rows tr[data-video-id]")) {
   setupRename(row);
-  row.querySelector("button.delete-clip").addEventListener("click", () => deleteClip(row));
+  row.querySelector("button.delete-clip").addEventListener("click", () => {
+    deleteClip(row).catch((err) => toast(`Not deleted: ${err.message}`));
+  });
 }
 
 // Thumbnails (first frame) through loadImage so they also load when a token is required.
