@@ -391,3 +391,33 @@ def test_two_cropped_shots_join_only_their_own_ball(tmp_path: Path) -> None:
         uv = np.array([[o["u"], o["v"]] for o in joined])
         err = np.hypot(*(uv - _truth_uv(c, frames)).T)
         assert np.all(err < 0.3 * np.array([o["radius_px"] for o in joined])), np.round(err, 2)
+
+
+def test_the_join_gate_carries_the_lift_state_correlation(court: Court) -> None:
+    """The lift is fitted with the release state and strongly correlated with it; the gate's predicted
+    spread must use the fit's cross terms: the spread of flights sampled from the fit's joint
+    covariance, not a block-diagonal one that inflates the prediction several-fold."""
+    flight, _ = _own_and_descent(court)
+    _, shot_fit = _fit(court, flight)
+    cross = np.asarray(shot_fit.extra["covariance_state_lift"])
+    lift_sigma = float(shot_fit.extra["lift_sigma"])
+    t = np.array([shot_fit.release_time_s + 1.2])
+    _, _, C = analyze._perturbed_flights(shot_fit, t)
+    assert C.shape == (7, 7) and np.allclose(C[:6, 6], cross) and np.allclose(C[6, :6], cross)
+    corr_vy = cross[4] / math.sqrt(C[4, 4] * lift_sigma**2)
+    assert abs(corr_vy) > 0.5, corr_vy              # the correlation the gate must not drop
+    # linearised spread at t vs the spread of flights drawn from the same joint covariance
+    Pb, steps, C = analyze._perturbed_flights(shot_fit, t)   # row 0 the flight, then +/- each parameter
+    J = (Pb[1::2] - Pb[2::2]) / (2.0 * steps[:, None, None])
+    sigma_lin = np.sqrt(np.einsum("jta,jk,kta->ta", J, C, J))[0]
+    rng = np.random.default_rng(0)
+    x0 = np.r_[shot_fit.p0_m, shot_fit.v0_mps, shot_fit.extra.get("lift_linear_per_s", 0.0)]
+    X = rng.multivariate_normal(x0, C, size=400)
+    P = np.asarray(physics.simulate_batch(X[:, :3], X[:, 3:6], t, shot_fit.physics, shot_fit.release_time_s,
+                                          lift_linear=X[:, 6]))[:, 0, :]
+    sigma_mc = P.std(axis=0)
+    assert np.allclose(sigma_lin, sigma_mc, rtol=0.25, atol=2e-4), (sigma_lin, sigma_mc)
+    block = C.copy()
+    block[:6, 6] = block[6, :6] = 0.0
+    sigma_block = np.sqrt(np.einsum("jta,jk,kta->ta", J, block, J))[0]
+    assert np.max(sigma_block / sigma_mc) > 1.3, (sigma_block, sigma_mc)

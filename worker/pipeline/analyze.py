@@ -268,6 +268,9 @@ def _perturbed_flights(shot_fit: ShotFit, times: np.ndarray) -> tuple[np.ndarray
         C[:6, :6] = cov6
     if n_par == 7:
         C[6, 6] = lift_sigma**2
+        cross = np.asarray(ex.get("covariance_state_lift", np.zeros(6)), dtype=np.float64).reshape(-1)
+        if cross.shape == (6,) and np.all(np.isfinite(cross)):
+            C[:6, 6] = C[6, :6] = cross
     steps = np.maximum(1e-4, 0.1 * np.sqrt(np.clip(np.diag(C), 0.0, None)))
     X = np.tile(np.r_[shot_fit.p0_m, shot_fit.v0_mps, lift_k], (1 + 2 * n_par, 1))
     for j in range(n_par):
@@ -578,11 +581,6 @@ def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: p
     """
     t_start = time.perf_counter()
     cost: dict[str, Any] = {}
-    start = getattr(estimator, "start_from_ball", None)
-    if callable(start):
-        held = [o for o in flight.observations if o.frame <= kinematic.frame - 5 and math.isfinite(o.radius_px)]
-        ref = held[-1] if held else flight.observations[0]
-        start((ref.u, ref.v), ref.radius_px if math.isfinite(ref.radius_px) else 10.0)
     wrist = pose.shooter_wrist_track(flight, kinematic.frame, read_frame, estimator, before=20, after=15,
                                      cost=cost)
     if wrist is None:
@@ -600,31 +598,6 @@ def make_pose_estimator(config: PipelineConfig) -> pose.PoseEstimator | None:
     if not config.pose_model:
         return None
     return pose.open_estimator(config.pose_model, config.conf_threshold, config.nms_iou)
-
-
-class _WindowReader:
-    """Frame index -> BGR image for pose, reading short runs in sequence (one seek per run).
-
-    Pose and the release net ask for the ~40 frames around each release in increasing order; one
-    frame-accurate seek per frame cost three times the sequential read on a 1080p phone clip.
-    """
-
-    def __init__(self, path: Path, run: int = 48, keep: int = 96) -> None:
-        self._path, self._run, self._keep = path, run, keep
-        self._frames: dict[int, np.ndarray] = {}
-
-    def __call__(self, index: int) -> np.ndarray:
-        frame = self._frames.get(index)
-        if frame is not None:
-            return frame
-        for i, _t, img in video.iter_frames(self._path, start=max(0, int(index)), stop=int(index) + self._run):
-            self._frames[i] = img
-        while len(self._frames) > self._keep:
-            self._frames.pop(min(self._frames))
-        frame = self._frames.get(index)
-        if frame is None:
-            return video.read_frame(self._path, index)
-        return frame
 
 
 def _drop_overlapping(shots: list[dict[str, Any]], warnings: list[str]) -> list[dict[str, Any]]:
@@ -703,9 +676,10 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
                     flight, shot_fit, shot, frames = flight_j, fit_j, shot_j, frames_j
                 else:
                     joined = []
-        # the focal length's uncertainty (docs/method.md, Uncertainty): once, on the shot's final fit
-        shot_fit = uncertainty.with_focal_uncertainty(flight, rel, report, ci, config, shot_fit)
-        shot = fit.shot_metrics(shot_fit, report.pose, frames, fps, rim=rim, release=rel)
+        if config.method != "fixed-depth":
+            # the focal length's uncertainty (docs/method.md, Uncertainty): once, on the shot's final fit
+            shot_fit = uncertainty.with_focal_uncertainty(flight, rel, report, ci, config, shot_fit)
+            shot = fit.shot_metrics(shot_fit, report.pose, frames, fps, rim=rim, release=rel)
         if config.method == "fixed-depth":
             try:
                 shot = fit.shot_metrics(_fit_flight(flight, rel, report, ci, config, "fixed-depth"),
@@ -728,6 +702,10 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
         if ci.handedness == "left":
             _mirror_z(shot)
         shots.append(shot)
+        if joined:
+            # one ball's later part belongs to one shot: what this shot joined is no other's to join
+            taken = {(o.frame, o.track_id) for o in joined}
+            pool = [o for o in pool if (o.frame, o.track_id) not in taken]
     shots = _drop_overlapping(shots, warnings)
     for n, shot in enumerate(shots):
         shot["index"] = n
@@ -829,7 +807,7 @@ def analyze_video(video_path: str | Path, calibration: Mapping[str, Any] | str |
                                  info=info)
     doc = build_document(info, ci, report, observations, config,
                          progress=_scaled_progress(progress, _DETECT_SHARE, 1.0), pose_estimator=estimator,
-                         read_frame=_WindowReader(Path(path)) if estimator else None)
+                         read_frame=video.FrameWindow(path) if estimator else None)
     if progress:
         progress(1.0, "done")
     return doc

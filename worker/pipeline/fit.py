@@ -664,6 +664,9 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
     }
     if fit_lift:
         extra["lift_sigma"] = float(math.sqrt(max(cov_full[model.i_lift, model.i_lift], 0.0)))
+        # the lift is strongly correlated with the release state (vy: about -0.9 on a court shot):
+        # whoever propagates (p0, v0, K) together needs the cross terms, not just the two blocks
+        extra["covariance_state_lift"] = cov_full[:6, model.i_lift].copy()
     if model.fit_rbias:
         extra["radius_bias_px"] = float(x[model.i_rb])
         extra["radius_bias_sigma_px"] = float(math.sqrt(max(cov_full[model.i_rb, model.i_rb], 0.0)))
