@@ -120,6 +120,48 @@ def test_a_lone_moving_disk_of_the_tracked_size_is_a_full_frame_candidate() -> N
     assert old.detect(frame) == []
 
 
+def _orange_and_lone(n_orange: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list, list]:
+    """Sky background; n_orange orange balls (every other one half hidden by a grey band: a weaker
+    colour candidate, score about 0.5) and four backlit lone disks (score about 0.8), radius 11."""
+    bg = _sky(rng)
+    img = bg.copy()
+    orange = [(80.3, 60.2), (200.7, 70.4), (330.1, 150.6), (470.5, 60.9), (560.2, 140.3)][:n_orange]
+    for i, (u, v) in enumerate(orange):
+        draw_ball(img, u, v, 11.0)
+        if i % 2 == 0:
+            cv2.rectangle(img, (int(u - 13), int(v - 2)), (int(u + 13), int(v + 3)), (90, 95, 100), -1)
+    lone = [(140.4, 130.5), (270.6, 40.3), (400.2, 110.8), (600.3, 60.2)]
+    for u, v in lone:
+        draw_ball(img, u, v, 11.0, colour=BACKLIT_BGR)
+    return bg, _noisy(img, rng), orange, lone
+
+
+@pytest.mark.parametrize("n_orange", [5, 2])
+def test_lone_disks_never_push_out_a_colour_candidate(n_orange: int) -> None:
+    """Every colour detection of contrast_path=False comes back unchanged with the colourless path
+    on; lone disks (scoring up to 0.8, above a half-hidden orange ball's 0.5) only take the slots
+    the colour path left free."""
+    bg, frame, _orange, lone = _orange_and_lone(n_orange, np.random.default_rng(41))
+    results = {}
+    for label, params in (("off", OLD), ("on", ClassicParams())):
+        det = ClassicBallDetector((W, H), params)
+        _warm(det, bg, np.random.default_rng(5))
+        det.radius_hint_px = 11.5
+        results[label] = det.detect(frame)
+    off, on = results["off"], results["on"]
+    assert off, "the colour path found nothing: the test frame is broken"
+    assert min(d.score for d in off) < 0.7 < max(d.score for d in off)   # weak colour candidates present
+    assert [d for d in on if d in off] == off, (off, on)                   # all of them, in their order
+    extra = [d for d in on if d not in off]
+    cap = ClassicParams().max_candidates
+    assert len(on) <= cap
+    assert len(extra) == max(0, cap - len(off)), (off, on)
+    for d in extra:                                                         # and those are the lone disks
+        assert min(math.hypot(d.u - u, d.v - v) for u, v in lone) < 1.0, d
+    if n_orange == 2:
+        assert extra                                                        # the lone path still works here
+
+
 def _arm(img: np.ndarray, u: float, v: float, r: float) -> None:
     """A dark forearm: a long, thick, slanted bar ending near (u, v)."""
     p1 = (int(u - 2.6 * r), int(v + 1.8 * r))

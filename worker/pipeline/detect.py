@@ -575,8 +575,17 @@ class ClassicBallDetector:
         it is orange (``lone_max_colour``: an orange ball is the colour path's; taking it here too
         would hand the tracker a second measurement of a ball it follows). A person, a shadow, a tan
         floor or a lighting change is never such a blob.
+
+        At most ``max_candidates`` in all, and a colour candidate is never dropped for a lone disk
+        (which scores up to 0.8, above a half-hidden orange ball): the colour path's detections are
+        returned as with ``contrast_path`` off, and lone disks fill only the slots left free.
         """
         p, s = self.params, self.scale
+        # every colour candidate stays (an orange ball is found exactly as with contrast_path off):
+        # lone disks only fill the slots the colour path left
+        free = p.max_candidates - len(dets)
+        if free <= 0:
+            return list(dets)
         r_h = float(self.radius_hint_px or 0.0)
         lo, hi = p.contrast_radius_range
         # the outlines of the moving blobs (15x cheaper than labelling them): a ball is a blob one
@@ -594,10 +603,10 @@ class ClassicBallDetector:
             if fill >= p.lone_min_fill:
                 cands.append((fill, (bx + 0.5 * bw) * s - 0.5, (by + 0.5 * bh) * s - 0.5, 0.25 * (bw + bh) * s))
         cands.sort(key=lambda c: -c[0])
-        out = list(dets)
+        # the colour path's balls out first, so that they take none of the refinements
+        cands = [c for c in cands if not any(math.hypot(c[1] - d.u, c[2] - d.v) < 0.7 * d.radius_px for d in dets)]
+        lone: list[Detection] = []
         for _fill, u0, v0, r0 in cands[: p.max_candidates]:
-            if any(math.hypot(u0 - d.u, v0 - d.v) < 0.7 * d.radius_px for d in dets):
-                continue  # the colour path measured it already
             det = self._refine(frame, u0, v0, r0)
             if det is None:
                 continue
@@ -608,9 +617,11 @@ class ClassicBallDetector:
             if mf < p.lone_min_motion or cf > p.lone_max_colour:
                 continue
             score = 0.8 * quality * mf
-            out.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))
-        out.sort(key=lambda d: -d.score)
-        return out[: p.max_candidates]
+            lone.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))
+        lone.sort(key=lambda d: -d.score)
+        out = list(dets) + lone[:free]
+        out.sort(key=lambda d: -d.score)  # stable: the colour candidates keep their order
+        return out
 
     def _support(self, colour: np.ndarray, fg: np.ndarray, uv: tuple[float, float],
                  r: float) -> tuple[float, float]:
