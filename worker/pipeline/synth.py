@@ -29,6 +29,7 @@ import time
 from collections.abc import Callable, Iterator
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -252,7 +253,7 @@ class SceneRender:
             img = uv + noise
             pts.append({"name": p.name, "world": [float(x) for x in w],
                         "image": [round(float(img[0]), 2), round(float(img[1]), 2)]})
-        doc = {
+        doc: dict[str, Any] = {
             "image_size": [cam.width, cam.height],
             "intrinsics": {"model": cam.model, "fx": round(cam.fx * (1 + e), 4), "fy": round(cam.fy * (1 + e), 4),
                            "cx": round(cam.cx + cs.principal_offset_px[0], 4),
