@@ -156,6 +156,29 @@ def test_wrist_does_not_spoil_an_abrupt_release() -> None:
     assert abs(r.time_s - shot.t_release) * geom.fps < 1.5
 
 
+def test_a_wrist_that_strays_off_the_ball_during_the_set_does_not_trigger_early() -> None:
+    """The study's trigger on a noisy pose: the wrist reads off the ball for 2-3 frames well before the
+    release (a pose error during the set and dip) and comes back; the separation that counts is the
+    one that lasts, so the trigger and the release it bounds stay at the real separation."""
+    geom = fh.lab_geometry()
+    for seed in range(4):
+        shot = fh.make_shot(geom, np.random.default_rng(40 + seed), noise_px=1.0, fading=True)
+        clean = _wrist_for(shot, lag_frames=2)
+        k = shot.first_flight_index
+        stray = clean.uv.copy()
+        obs = shot.flight.observations
+        early = [i for i in range(max(0, k - 14), k - 10)]
+        assert len(early) >= 3, "the shot needs a hand phase for this test"
+        for i in early[:3]:                    # 3 frames well before the release read off the ball
+            stray[i] = (obs[i].u + 3.0 * obs[i].radius_px, obs[i].v)
+        t_clean = release._wrist_release_time(shot.flight, geom.fps, clean)
+        t_stray = release._wrist_release_time(shot.flight, geom.fps, WristTrack(clean.frames, stray, clean.conf))
+        assert t_clean is not None and t_stray == pytest.approx(t_clean)
+        r_clean = find_release(shot.flight, geom.fps, wrist=clean)
+        r_stray = find_release(shot.flight, geom.fps, wrist=WristTrack(clean.frames, stray, clean.conf))
+        assert r_stray.frame == r_clean.frame and r_stray.time_s == pytest.approx(r_clean.time_s)
+
+
 def test_noise_from_differences_measures_white_noise() -> None:
     rng = np.random.default_rng(0)
     frames = np.arange(300)

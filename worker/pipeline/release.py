@@ -320,7 +320,14 @@ def release_profile(t: np.ndarray, uv: np.ndarray, fps: float, sigma: float,
 
 
 def _wrist_release_time(flight: Flight, fps: float, wrist: WristTrack) -> float | None:
-    """Time of the first of 2 consecutive frames with the wrist beyond the margin around the ball."""
+    """Time of the first of 2 consecutive frames with the wrist beyond the margin around the ball,
+    after the LAST frame it was seen on the ball (the study's 4.4.1 trigger, made robust).
+
+    A flying ball never comes back to the hand that threw it, so the separation that counts is the
+    one that lasts. The first separation is not it: a pose error of a third of a ball radius trips
+    the margin during the set and the dip (the wind-up) often enough that, on the release bench, the
+    first trigger came 27-55 frames before the release on 3 of 55 shots and dragged the change point
+    with it."""
     by_frame = {o.frame: o for o in flight.observations}
     frames = np.asarray(wrist.frames, dtype=np.int64)
     uv = np.asarray(wrist.uv, dtype=np.float64).reshape(-1, 2)
@@ -332,12 +339,12 @@ def _wrist_release_time(flight: Flight, fps: float, wrist: WristTrack) -> float 
             continue
         r = o.radius_px if math.isfinite(o.radius_px) else 10.0
         off[int(f)] = math.hypot(p[0] - o.u, p[1] - o.v) > (1.0 + WRIST_MARGIN) * r
-    seen_on = False
-    for f in sorted(off):
-        if not off[f]:
-            seen_on = True
-            continue
-        if seen_on and off.get(f + 1, False):
+    on_frames = [f for f, is_off in off.items() if not is_off]
+    if not on_frames:
+        return None
+    last_on = max(on_frames)
+    for f in sorted(f for f in off if f > last_on):
+        if off.get(f + 1, False):
             return f / fps
     return None
 
