@@ -80,7 +80,8 @@ function draw() {
   const v = current();
   if (!v) return;
   const excluded = S.pendingExcluded;
-  // observations: detected filled green, predicted dashed orange, excluded red cross
+  // observations: detected filled green, joined (the ball found again later, fitted by its centre)
+  // filled cyan, predicted dashed orange, excluded red cross
   for (const o of v.observations) {
     const x = o.u + 0.5, y = o.v + 0.5;
     if (excluded.has(o.frame)) {
@@ -91,7 +92,7 @@ function draw() {
       ctx.strokeStyle = "#ff9100"; ctx.lineWidth = lw(1.5); ctx.setLineDash([lw(3), lw(2)]);
       ctx.beginPath(); ctx.arc(x, y, lw(3.5), 0, 2 * Math.PI); ctx.stroke(); ctx.setLineDash([]);
     } else {
-      ctx.fillStyle = "#00c853";
+      ctx.fillStyle = o.joined ? "#00b8d4" : "#00c853";
       ctx.beginPath(); ctx.arc(x, y, lw(2.5), 0, 2 * Math.PI); ctx.fill();
     }
   }
