@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from .real_helpers import CALIB, CLIPS, INDOOR, OUTDOOR, RELEASE_BY_EYE, SKIP_WITHOUT_CLIPS, result, the_shot
+from .real_helpers import CALIB, CLIPS, INDOOR, RELEASE_BY_EYE, SKIP_WITHOUT_CLIPS, result, the_shot
 
 RIM_INNER_RADIUS_M = 0.4572 / 2
 
@@ -50,18 +50,9 @@ def test_calibration_file_solves(name: str) -> None:
         assert report.rms_px < 3.0, report.rms_px
 
 
-# Known engine failure on real footage (docs/real-footage.md): the outdoor ball (dark against the
-# sky) is found and followed into the rim, but the tracker picks it up only at frame 100, three frames
-# after it left the hand (97), so the shot is timed late and comes out slow and flat. These stay strict
-# xfails: the day the engine gets them right they fail loudly and must be turned back into plain
-# tests; no bound here is loosened.
-OUTDOOR_RELEASE_LATE = pytest.mark.xfail(
-    strict=True, reason="known: the outdoor ball is tracked only from frame 100, after the release at 97 "
-                        "(docs/real-footage.md)")
-INDOOR_OK_OUTDOOR_LATE = [pytest.param(INDOOR, id="indoor"),
-                          pytest.param(OUTDOOR, id="outdoor", marks=OUTDOOR_RELEASE_LATE)]
-
-
+# The outdoor ball (dark against the sky) is lost in the shooter's hands and picked up only at frame
+# 100, three frames after it left the hand (97): the release is bracketed by the held ball's last
+# observations on the track that ended before (release.release_from_held_tail, docs/method.md).
 @pytest.mark.parametrize("name", CLIPS, ids=["indoor", "outdoor"])
 def test_exactly_one_shot(name: str) -> None:
     _the_shot(name)
@@ -76,14 +67,14 @@ def test_indoor_make_passes_through_the_ring() -> None:
                                     f"(depth {rim['depth_m']:+.3f}, left-right {rim['left_right_m']:+.3f})")
 
 
-@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_LATE)
+@pytest.mark.parametrize("name", CLIPS, ids=["indoor", "outdoor"])
 def test_release_speed_and_angle_of_a_free_throw(name: str) -> None:
     shot = _the_shot(name)
     assert 6.5 <= shot["speed_mps"] <= 7.5, f"speed {shot['speed_mps']:.2f} m/s"
     assert 45.0 <= shot["elevation_deg"] <= 58.0, f"elevation {shot['elevation_deg']:.1f} deg"
 
 
-@pytest.mark.parametrize("name", INDOOR_OK_OUTDOOR_LATE)
+@pytest.mark.parametrize("name", CLIPS, ids=["indoor", "outdoor"])
 def test_release_frame_where_the_ball_leaves_the_fingers(name: str) -> None:
     shot = _the_shot(name)
     frame, tol = RELEASE_BY_EYE[name]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -239,3 +241,47 @@ def test_free_flight_with_correlated_detector_errors_starts_at_the_track_start(g
     print(geom.name, "correlated-noise free flights, release frames after the track start:", late)
     assert np.median(late) <= 2
     assert np.mean(np.array(late) <= 2) >= 5 / 6
+
+
+def _lost_in_the_hands(seed: int, lost: int, late: int) -> tuple[fh.Shot, list[Observation], Flight, float]:
+    """A shot whose track ends ``lost`` frames before the release (the ball lost in the hands) and whose
+    flight is picked up, as a new track, ``late`` frames after it."""
+    geom = fh.court_geometry()
+    shot = fh.make_shot(geom, np.random.default_rng(seed), noise_px=1.0)
+    f_rel = shot.t_release * geom.fps
+    held = [replace(o, track_id=1) for o in shot.flight.observations if o.frame < f_rel - lost]
+    flight = Flight(tuple(replace(o, track_id=2) for o in shot.flight.observations if o.frame >= f_rel + late))
+    return shot, held, flight, geom.fps
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_release_bracketed_by_the_held_balls_last_observations(seed: int) -> None:
+    """Lost in the hands 3 frames before the release, picked up 3 after: the flight's own track has no
+    hand phase (track-start, 3 frames late); the held ball's tail times the release within 1 frame."""
+    shot, held, flight, fps = _lost_in_the_hands(seed, lost=3, late=3)
+    first_free = int(np.ceil(shot.t_release * fps - 1e-9))
+    r = find_release(flight, fps)
+    assert r.method == "kinematic:track-start" and r.frame - first_free >= 3
+    h = release.release_from_held_tail(flight, r, held, fps)
+    assert h is not None and h.method == "kinematic:held-tail"
+    assert abs(h.frame - first_free) <= 1, (h, first_free)
+    assert abs(h.time_s - shot.t_release) <= 1.0 / fps
+    # honest: the truth within 1-sigma, which is the bracket's width (not a change point's precision)
+    assert abs(h.time_s - shot.t_release) <= h.time_sigma_s and h.time_sigma_s > 1.0 / fps
+    assert flight.observations[h.first_flight_index].frame == flight.observations[0].frame
+
+    # another ball: the same tail 8 radii off the flight carried back is never used
+    r_px = float(np.median([o.radius_px for o in flight.observations[:10]]))
+    far = [replace(o, u=o.u + 8.0 * r_px) for o in held]
+    assert release.release_from_held_tail(flight, r, far, fps) is None
+    later_far = [replace(o, track_id=3, frame=o.frame + 1, time_s=o.time_s + 1.0 / fps) for o in far]
+    assert release.release_from_held_tail(flight, r, [*held, *later_far], fps) == h
+    # nor one that is still tracked when the flight is, one from too long before, nor across another flight
+    still = [*held, replace(held[-1], frame=flight.observations[1].frame, time_s=flight.observations[1].time_s)]
+    assert release.release_from_held_tail(flight, r, still, fps) is None
+    early = [replace(o, time_s=o.time_s - 0.6) for o in held]
+    assert release.release_from_held_tail(flight, r, early, fps) is None
+    gap = (held[-1].time_s + 0.5 / fps, flight.observations[0].time_s - 0.5 / fps)
+    assert release.release_from_held_tail(flight, r, held, fps, blocked=[gap]) is None
+    # and a release the flight's own track timed is left alone
+    assert release.release_from_held_tail(flight, replace(r, method="kinematic"), held, fps) is None

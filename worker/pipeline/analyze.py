@@ -651,6 +651,11 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
             if wrist is None:
                 warnings.append(f"flight at frame {flight.start_frame}: no wrist near the ball; "
                                 "release from the ball's motion alone")
+        if rel.method == "kinematic:track-start" and observations:
+            # the track starts in flight: the held ball's last observations on the track that ended
+            # just before bracket the release (release.release_from_held_tail)
+            blocked = [(f.observations[0].time_s, f.observations[-1].time_s) for f in flights if f is not flight]
+            rel = release.release_from_held_tail(flight, rel, pool, fps, blocked=blocked) or rel
         frames = np.arange(rel.frame, flight.end_frame + 1)
         # Whether a flight is a shot must not depend on the 3D method chosen for the numbers: the
         # reprojection fit (pixels against the camera model) decides, then the method reports.

@@ -451,3 +451,106 @@ def release_time_sigma(flight: Flight, fps: float, release: Release) -> float:
         return float("nan")
     d = release_profile(t, uv, fps, sigma, t_lo=release.time_s - 0.05, t_hi=release.time_s + 0.05)
     return float(d.time_sigma_s) if d is not None else float("nan")
+
+
+HELD_TAIL_MAX_GAP_S = 0.5      # a held ball's track ends at most this long before the flight's first sample
+HELD_TAIL_MAX_RADII = 3.0      # ...its last position within this many ball radii of the flight carried back
+                               # (the push bends the hand's path off the flight's: outdoor clip 2.5)
+HELD_TAIL_RADIUS_TOL = 0.25    # ...and its apparent radius within this fraction of the flight's
+HELD_TAIL_FIT_S = 0.3          # the flight is carried back by a parabola fitted over its first this long
+HELD_TAIL_MIN_FIT = 6          # ...on at least this many detected samples
+
+
+def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observation], fps: float,
+                           blocked: Sequence[tuple[float, float]] = ()) -> KinematicRelease | None:
+    """A release the flight's own track cannot time (``kinematic:track-start``), bracketed by the held
+    ball's last observations on another track.
+
+    The tracker often loses the ball in the shooter's hands and finds it again only in flight, a few
+    frames after the release, as a new track. The track that ended just before (the ball carried into
+    the set point) brackets the release from below: the hand pushes the ball FORWARD along the path it
+    then flies, so the ball leaves the fingers at a point of the free flight beyond the held ball's
+    last position, i.e. no earlier than the instant ``t_meet`` at which the flight, carried back in time
+    (a parabola per image coordinate over its first ``HELD_TAIL_FIT_S``), passes nearest that position
+    (and no earlier than the held sample itself). The flight's first sample bounds it from above. What
+    happened in between nobody saw (the hand's push may be anything), so the release time is the middle
+    of ``[max(t_held, t_meet), t_first]`` with the 1-sigma of a uniform spread over it (width / sqrt 12).
+
+    The change-point model (:func:`release_profile`) is not used across the gap: with the hand phase
+    ending several frames before the flight's first sample its hinge is fitted to nothing near the
+    change point, and on the real outdoor clip it put the release 2 frames early with a 0.25-frame
+    sigma that nothing supports.
+
+    Guards (otherwise None): ``rel`` came from the flight's start; the candidate tail is the last
+    detected observation of a track (not the flight's) that has no observation at or after the
+    flight's first sample, ending at most ``HELD_TAIL_MAX_GAP_S`` before it; its apparent radius
+    within ``HELD_TAIL_RADIUS_TOL`` of the flight's; the flight carried back passes within
+    ``HELD_TAIL_MAX_RADII`` ball radii of it; no ``blocked`` interval (another flight's span, s)
+    overlaps the gap. Of several, the latest tail.
+
+    Args:
+        flight: the flight (its first detected samples are carried back).
+        rel: its release from :func:`find_release`.
+        others: observations of other tracks (of no candidate flight).
+        fps: frame rate.
+        blocked: time spans (s) of other candidate flights.
+    """
+    if rel.method != "kinematic:track-start":
+        return None
+    det = [o for o in flight.observations if o.source == "detected" and math.isfinite(o.u) and math.isfinite(o.v)]
+    if len(det) < HELD_TAIL_MIN_FIT:
+        return None
+    t_f = det[0].time_s
+    fit_obs = [o for o in det if o.time_s <= t_f + HELD_TAIL_FIT_S + 1e-9]
+    if len(fit_obs) < HELD_TAIL_MIN_FIT:
+        fit_obs = det[:HELD_TAIL_MIN_FIT]
+    t = np.array([o.time_s for o in fit_obs]) - t_f
+    A = np.stack([np.ones_like(t), t, t * t], axis=1)
+    coef, *_ = np.linalg.lstsq(A, np.array([[o.u, o.v] for o in fit_obs]), rcond=None)
+    radii = [o.radius_px for o in fit_obs if math.isfinite(o.radius_px) and o.radius_px > 0]
+    if not radii:
+        return None
+    r_flight = float(np.median(radii))
+    flight_tracks = {o.track_id for o in flight.observations}
+    by_track: dict[int, list[Observation]] = {}
+    for o in others:
+        if o.track_id not in flight_tracks:
+            by_track.setdefault(o.track_id, []).append(o)
+    best: tuple[float, float, Observation] | None = None
+    for obs in by_track.values():
+        if max(o.time_s for o in obs) >= t_f - 1e-9:
+            continue   # still there when the flight is: another ball, not the one that flies
+        held = [o for o in obs if o.source == "detected" and math.isfinite(o.radius_px)]
+        if not held:
+            continue
+        last = max(held, key=lambda o: o.time_s)
+        t_e = last.time_s
+        if t_f - t_e > HELD_TAIL_MAX_GAP_S + 1e-9:
+            continue
+        if abs(last.radius_px - r_flight) > HELD_TAIL_RADIUS_TOL * r_flight:
+            continue
+        if any(a < t_f and b > t_e for a, b in blocked):
+            continue
+        # the flight carried back over [t_e, t_f] on a 0.01-frame grid, nearest the held position
+        grid = np.arange(t_e - t_f, 1e-9, 0.01 / fps)
+        G = np.stack([np.ones_like(grid), grid, grid * grid], axis=1) @ coef
+        d = np.hypot(G[:, 0] - last.u, G[:, 1] - last.v)
+        k = int(np.argmin(d))
+        if d[k] > HELD_TAIL_MAX_RADII * r_flight:
+            continue
+        t_meet = float(grid[k]) + t_f
+        if best is None or t_e > best[2].time_s:
+            best = (t_meet, float(d[k]), last)
+    if best is None:
+        return None
+    t_meet, dist, last = best
+    lo = max(last.time_s, t_meet)
+    t_r = 0.5 * (lo + t_f)
+    sig_t = max((t_f - lo) / math.sqrt(12.0), MIN_TIME_SIGMA_FRAMES / fps)
+    conf = min(rel.confidence, 1.0 / (1.0 + (sig_t * fps) ** 2)) if rel.confidence > 0 else 0.0
+    logger.debug("release from the held tail at frame %d (%.1f px from the flight carried back): "
+                 "%.4f s in [%.4f, %.4f]", last.frame, dist, t_r, lo, t_f)
+    obs = flight.observations
+    first = next((i for i, o in enumerate(obs) if o.time_s >= t_r - 1e-9), len(obs) - 1)
+    return KinematicRelease(frame=frame_at_or_after(obs, t_r, fps), time_s=t_r, confidence=float(round(conf, 3)),
+                            method="kinematic:held-tail", first_flight_index=first, time_sigma_s=float(sig_t))
