@@ -240,12 +240,7 @@ def test_variable_rate_uses_timestamps(tmp_path: Path) -> None:
 def test_average_rate_off_the_frame_spacing(tmp_path: Path) -> None:
     # The phone trap (shared/real/README.md): frames 1/60 s apart after an odd first step, so the
     # container's average rate (frames / duration) is about 60.3 fps.
-    path = tmp_path / "phone.mp4"
-    raw = b"".join(vh.counter_frame(i, 320, 192).tobytes() for i in range(60))
-    subprocess.run([vh.FFMPEG, "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", "320x192",
-                    "-framerate", "60", "-i", "-", "-vf", "setpts='if(eq(N,0),0,(N-0.3)/(60*TB))'",
-                    "-fps_mode", "passthrough", "-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p",
-                    "-video_track_timescale", "600", str(path)], input=raw, check=True, capture_output=True)
+    path = vh.make_timed_clip(tmp_path / "phone.mp4", 60, "setpts='if(eq(N,0),0,(N-0.3)/(60*TB))'")
     cap = cv2.VideoCapture(str(path))
     avg = cap.get(cv2.CAP_PROP_FPS)
     cap.release()
@@ -279,13 +274,8 @@ def test_snap_rate(value: float, expected: Fraction) -> None:
 def test_jittery_phone_clock_gives_the_nominal_rate(tmp_path: Path) -> None:
     # Presentation times jitter by a tick around 1/60 s at 90 kHz (deltas 1501, 1501, 1498, ...): the
     # most frequent delta (1501) would say 59.96 fps; the mean delta is 1500, i.e. 60.
-    path = tmp_path / "jitter.mp4"
-    raw = b"".join(vh.counter_frame(i, 320, 192).tobytes() for i in range(90))
-    subprocess.run([vh.FFMPEG, "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", "320x192",
-                    "-framerate", "60", "-i", "-", "-vf", "settb=1/90000,setpts='N*1500+mod(N,3)'",
-                    "-fps_mode", "passthrough", "-enc_time_base", "1/90000", "-c:v", "libx264", "-preset", "ultrafast",
-                    "-pix_fmt", "yuv420p", "-video_track_timescale", "90000", str(path)],
-                   input=raw, check=True, capture_output=True)
+    path = vh.make_timed_clip(tmp_path / "jitter.mp4", 90, "settb=1/90000,setpts='N*1500+mod(N,3)'",
+                              timescale=90000, extra=["-enc_time_base", "1/90000"])
     track = V._mp4_video_track(path)
     assert track is not None and not track.single_delta, "the clip must carry jittered deltas"
     assert Fraction(track.timescale, track.dominant_delta) != 60

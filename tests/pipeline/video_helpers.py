@@ -141,14 +141,28 @@ def make_vfr_clip(path: Path, n_frames: int, size: tuple[int, int] = (320, 192))
     Returns:
         (path, times_s float64 (n_frames,)) the presentation time of every frame.
     """
+    make_timed_clip(path, n_frames, "setpts='(N+floor(N/3))/(60*TB)'", size=size)
+    k = np.arange(n_frames)
+    return path, (k + k // 3) / 60.0
+
+
+def make_timed_clip(path: Path, n_frames: int, vf: str, *, size: tuple[int, int] = (320, 192),
+                    timescale: int = 600, extra: list[str] | None = None) -> Path:
+    """Counter frames fed at 60 fps with presentation times set by the filter ``vf`` (a ``setpts``
+    expression) and kept as they are (``-fps_mode passthrough``): the phone and variable-rate traps.
+
+    Args:
+        vf: the ffmpeg video filter that sets the timestamps.
+        timescale: the mp4 track's timescale (ticks per second).
+        extra: more output options before the encoder's (``-enc_time_base`` ...).
+    """
     w, h = size
     raw = b"".join(counter_frame(i, w, h).tobytes() for i in range(n_frames))
     _run([FFMPEG, "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{w}x{h}",
-          "-framerate", "60", "-i", "-", "-vf", "setpts='(N+floor(N/3))/(60*TB)'", "-fps_mode", "passthrough",
-          "-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p", "-video_track_timescale", "600",
+          "-framerate", "60", "-i", "-", "-vf", vf, "-fps_mode", "passthrough", *(extra or []),
+          "-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", "yuv420p", "-video_track_timescale", str(timescale),
           str(path)], stdin=raw)
-    k = np.arange(n_frames)
-    return path, (k + k // 3) / 60.0
+    return path
 
 
 def truncate(src: Path, dst: Path, fraction: float) -> Path:
