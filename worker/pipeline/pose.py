@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -52,9 +52,11 @@ class YoloPoseEstimator:
         ModelError: the file is missing, not ONNX, or has the wrong input/output layout.
     """
 
-    def __init__(self, model_path: str | Path, conf_threshold: float = 0.25, nms_iou: float = 0.45) -> None:
+    def __init__(self, model_path: str | Path, conf_threshold: float = 0.25, nms_iou: float = 0.45,
+                 session: Any = None) -> None:
         path = Path(model_path)
-        self._session = open_session(path, "pose model", "give the path of a YOLOv8-pose .onnx export")
+        self._session = session if session is not None else open_session(
+            path, "pose model", "give the path of a YOLOv8-pose .onnx export")
         inputs = self._session.get_inputs()
         outputs = self._session.get_outputs()
         if len(inputs) != 1 or len(inputs[0].shape) != 4:
@@ -110,12 +112,10 @@ def open_estimator(spec: str | Path, conf_threshold: float = 0.25, nms_iou: floa
     path = Path(spec)
     session = open_session(path, "pose model", "give a YOLOv8-pose .onnx export, or 'blazepose' after "
                            "'monoshot models install --pose'")
-    ins = session.get_inputs()
-    outs = {o.name for o in session.get_outputs()}
-    if len(ins) == 1 and list(ins[0].shape) == [1, 3, pose_blazepose.INPUT_PX, pose_blazepose.INPUT_PX] \
-            and {"Identity", "Identity_1"} <= outs:
-        return pose_blazepose.BlazePoseEstimator(path)
-    return YoloPoseEstimator(path, conf_threshold, nms_iou)
+    # one session, handed to the backend its layout names (not opened again)
+    if pose_blazepose.is_landmark_model(session):
+        return pose_blazepose.BlazePoseEstimator(path, session=session)
+    return YoloPoseEstimator(path, conf_threshold, nms_iou, session=session)
 
 
 def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callable[[int], np.ndarray],

@@ -21,6 +21,7 @@ import logging
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -48,6 +49,15 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
 
 
+def is_landmark_model(session: Any) -> bool:
+    """Whether an onnxruntime session has the layout of BlazePose's landmark model as ``monoshot
+    models install --pose`` converts it: one input [1, 3, 256, 256], outputs ``Identity`` (the
+    landmarks) and ``Identity_1`` (person score)."""
+    ins = session.get_inputs()
+    outs = {o.name for o in session.get_outputs()}
+    return len(ins) == 1 and list(ins[0].shape) == [1, 3, INPUT_PX, INPUT_PX] and {"Identity", "Identity_1"} <= outs
+
+
 class BlazePoseEstimator:
     """BlazePose landmarks for one person, tracked from a ball-derived first crop.
 
@@ -58,12 +68,11 @@ class BlazePoseEstimator:
         ModelError: the model file is missing or not the converted landmark model.
     """
 
-    def __init__(self, model_path: str | Path | None = None) -> None:
+    def __init__(self, model_path: str | Path | None = None, session: Any = None) -> None:
         path = Path(model_path) if model_path is not None else DEFAULT_MODEL
-        self._session = open_session(path, "pose model", "run 'monoshot models install --pose'")
-        ins = self._session.get_inputs()
-        outs = {o.name for o in self._session.get_outputs()}
-        if len(ins) != 1 or list(ins[0].shape) != [1, 3, INPUT_PX, INPUT_PX] or not {"Identity", "Identity_1"} <= outs:
+        self._session = session if session is not None else open_session(
+            path, "pose model", "run 'monoshot models install --pose'")
+        if not is_landmark_model(self._session):
             raise ModelError(f"pose model '{path}' is not BlazePose's landmark model as converted by "
                              "'monoshot models install --pose'")
         self.path = path
