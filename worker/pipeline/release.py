@@ -368,6 +368,12 @@ def frame_at_or_after(observations: Sequence[Observation], time_s: float, fps: f
     return int(anchor.frame + math.ceil((time_s - anchor.time_s) * fps - 1e-6))
 
 
+def first_index_at_or_after(observations: Sequence[Observation], time_s: float) -> int:
+    """Index of the first observation at or after ``time_s`` (the last one when none is): a release's
+    ``first_flight_index``, where the fit's free-flight samples start."""
+    return next((i for i, o in enumerate(observations) if o.time_s >= time_s - 1e-9), len(observations) - 1)
+
+
 def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) -> Release:
     """The release of one flight: its first free-flight frame and the (sub-frame) release time.
 
@@ -430,7 +436,7 @@ def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) ->
             conf = min(conf, 0.35)
             sig_t = max(sig_t, FADING_TIME_SIGMA_S)
             method += ":fading"
-    first = next((i for i, o in enumerate(obs) if o.time_s >= t_r - 1e-9), len(obs) - 1)
+    first = first_index_at_or_after(obs, t_r)
     logger.debug("release at %.4f s (frame %d), sigma %.1f ms, method %s", t_r, obs[first].frame,
                  (detail.time_sigma_s * 1e3) if detail else float("nan"), method)
     return KinematicRelease(frame=frame_at_or_after(obs, t_r, fps), time_s=t_r, confidence=float(round(conf, 3)),
@@ -550,7 +556,7 @@ def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observ
     conf = min(rel.confidence, 1.0 / (1.0 + (sig_t * fps) ** 2)) if rel.confidence > 0 else 0.0
     logger.debug("release from the held tail at frame %d (%.1f px from the flight carried back): "
                  "%.4f s in [%.4f, %.4f]", last.frame, dist, t_r, lo, t_f)
-    obs = flight.observations
-    first = next((i for i, o in enumerate(obs) if o.time_s >= t_r - 1e-9), len(obs) - 1)
-    return KinematicRelease(frame=frame_at_or_after(obs, t_r, fps), time_s=t_r, confidence=float(round(conf, 3)),
-                            method="kinematic:held-tail", first_flight_index=first, time_sigma_s=float(sig_t))
+    own = flight.observations
+    return KinematicRelease(frame=frame_at_or_after(own, t_r, fps), time_s=t_r, confidence=float(round(conf, 3)),
+                            method="kinematic:held-tail", first_flight_index=first_index_at_or_after(own, t_r),
+                            time_sigma_s=float(sig_t))

@@ -437,13 +437,13 @@ def _release_at(flight: Flight, base: Release, frame: int, fps: float, frac: flo
     (on the flight's own time base), good to ``sigma_frames``; the release frame is the first video
     frame at or after that time (observed or not, ``release.frame_at_or_after``), the first flight
     index the first observation at or after it."""
-    from .release import frame_at_or_after
+    from .release import first_index_at_or_after, frame_at_or_after
 
     obs = flight.observations
     # time of a frame on the flight's own time base (its first observation anchors it)
     t_frame = obs[0].time_s + (frame - obs[0].frame) / fps
     time_s = t_frame - (1.0 - frac) / fps
-    first = next((i for i, o in enumerate(obs) if o.time_s >= time_s - 1e-9), len(obs) - 1)
+    first = first_index_at_or_after(obs, time_s)
     rel_frame = frame_at_or_after(obs, time_s, fps)
     if hasattr(base, "time_sigma_s"):
         # keep the candidate's dataclass (KinematicRelease) so the fit's timing covariance still has
