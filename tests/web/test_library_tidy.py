@@ -62,6 +62,14 @@ def _wait_state(server: Server, job_id: str, state: str, timeout_s: float = 60) 
     raise AssertionError(f"job {job_id} never reached {state}:\n" + server.logs())
 
 
+def _submit(library: Library, video_id: str, fault: str) -> dict[str, Any]:
+    """Queue an analysis of ``video_id`` whose worker does ``fault`` (e.g. ``sleep:120``) instead of work."""
+    status, job = library.server.post_json("/api/jobs", {"video_id": video_id, "calibration_id": library.calibration_id,
+                                                         "options": {"_fault": fault}})
+    assert status == 202, job
+    return job
+
+
 @pytest.fixture(scope="module")
 def library(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Library]:
     tmp = tmp_path_factory.mktemp("tidy")
@@ -166,13 +174,9 @@ def test_delete_cancels_queued_and_running_analyses_first(library: Library, page
     server = library.server
     running_vid, queued_vid = library.videos["running"], library.videos["queued"]
     # One worker: the first job holds it (running), the second waits (queued).
-    status, running = server.post_json("/api/jobs", {"video_id": running_vid, "calibration_id": library.calibration_id,
-                                                     "options": {"_fault": "sleep:120"}})
-    assert status == 202, running
+    running = _submit(library, running_vid, "sleep:120")
     _wait_state(server, running["id"], "running")
-    status, queued = server.post_json("/api/jobs", {"video_id": queued_vid, "calibration_id": library.calibration_id,
-                                                    "options": {"_fault": "sleep:120"}})
-    assert status == 202, queued
+    queued = _submit(library, queued_vid, "sleep:120")
     assert _status(server, f"/api/videos/{queued_vid}", "DELETE") == 409  # the API alone refuses
     page.reload()
 
@@ -191,10 +195,7 @@ def test_delete_cancels_queued_and_running_analyses_first(library: Library, page
         assert _status(server, f"/api/jobs/{job['id']}") == 404  # cascaded with the clip
         print(f"\n[figure] delete with a {('queued' if vid == queued_vid else 'running')} analysis: {took:.1f} s")
     # The worker is free again: a new analysis on the remaining clip starts.
-    status, again = server.post_json("/api/jobs", {"video_id": library.videos["rename"],
-                                                   "calibration_id": library.calibration_id,
-                                                   "options": {"_fault": "sleep:0"}})
-    assert status == 202, again
+    again = _submit(library, library.videos["rename"], "sleep:0")
     _wait_state(server, again["id"], "succeeded")
 
 
@@ -205,13 +206,9 @@ def test_double_click_on_delete_deletes_once(library: Library, page: Any) -> Non
     server = library.server
     vid, other = library.videos["double"], library.videos["rename"]
     # The one worker is held by a job on another clip, so the jobs below stay queued until cancelled.
-    status, holder = server.post_json("/api/jobs", {"video_id": other, "calibration_id": library.calibration_id,
-                                                    "options": {"_fault": "sleep:120"}})
-    assert status == 202, holder
+    holder = _submit(library, other, "sleep:120")
     _wait_state(server, holder["id"], "running")
-    status, queued = server.post_json("/api/jobs", {"video_id": vid, "calibration_id": library.calibration_id,
-                                                    "options": {"_fault": "sleep:0"}})
-    assert status == 202, queued
+    queued = _submit(library, vid, "sleep:0")
     item = {"video_id": vid, "calibration_id": library.calibration_id, "options": {"_fault": "sleep:0"}}
     status, batch = server.post_json("/api/batches", {"items": [item] * 1001})
     assert status == 202, batch
