@@ -29,7 +29,6 @@ sys.path.insert(0, str(ROOT))
 
 from dataclasses import replace  # noqa: E402
 
-from worker.pipeline import fit, release, synth, truth_io, uncertainty, validate  # noqa: E402
 from worker.pipeline.analyze import (  # noqa: E402
     build_document,
     config_from_options,
@@ -37,7 +36,10 @@ from worker.pipeline.analyze import (  # noqa: E402
     track_clip,
 )
 from worker.pipeline.errors import PipelineError  # noqa: E402
+from worker.pipeline.fit import reprojection as fit  # noqa: E402
+from worker.pipeline.fit import uncertainty  # noqa: E402
 from worker.pipeline.physics import release_angles  # noqa: E402
+from worker.pipeline.release import change_point as release  # noqa: E402
 from worker.pipeline.types import (  # noqa: E402
     CalibrationInput,
     CalibrationReport,
@@ -45,6 +47,8 @@ from worker.pipeline.types import (  # noqa: E402
     Observation,
     PipelineConfig,
 )
+from worker.synth import clip as synth  # noqa: E402
+from worker.validation import truth_io, validate  # noqa: E402
 
 CACHE = ROOT / "bench" / ".cache"
 METHODS = ("fixed-depth", "reprojection")

@@ -35,9 +35,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from real import CLIPS, real_dir  # noqa: E402
 
-from worker.pipeline import analyze, detect, pose, release, release_net, track, video  # noqa: E402
-from worker.pipeline import pose_blazepose as bp  # noqa: E402
+from worker.pipeline import analyze  # noqa: E402
+from worker.pipeline.body import blazepose as bp  # noqa: E402
+from worker.pipeline.body import pose  # noqa: E402
+from worker.pipeline.detect import detectors as detect  # noqa: E402
+from worker.pipeline.release import change_point as release  # noqa: E402
+from worker.pipeline.release import net as release_net  # noqa: E402
+from worker.pipeline.track import tracker as track  # noqa: E402
 from worker.pipeline.types import Flight, Observation, PipelineConfig, WristTrack  # noqa: E402
+from worker.pipeline.video import decode as video  # noqa: E402
 
 
 def _observations(clip: Path, info: Any, config: PipelineConfig, diagnose: dict[str, Any] | None) -> list:

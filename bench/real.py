@@ -45,8 +45,12 @@ sys.path.insert(0, str(ROOT))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from worker.pipeline import analyze, calibration, detect, physics, track, video  # noqa: E402
+from worker.pipeline import analyze, physics  # noqa: E402
+from worker.pipeline.camera import calibration  # noqa: E402
+from worker.pipeline.detect import detectors as detect  # noqa: E402
+from worker.pipeline.track import tracker as track  # noqa: E402
 from worker.pipeline.types import PhysicsParams, PipelineConfig  # noqa: E402
+from worker.pipeline.video import decode as video  # noqa: E402
 
 CALIB_DIR = ROOT / "bench" / "real_calibrations"
 #: clip file -> what we know about it without truth

@@ -33,9 +33,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from worker.pipeline import release, release_net, track, video  # noqa: E402
 from worker.pipeline.analyze import track_clip  # noqa: E402
+from worker.pipeline.release import change_point as release  # noqa: E402
+from worker.pipeline.release import net as release_net  # noqa: E402
+from worker.pipeline.track import tracker as track  # noqa: E402
 from worker.pipeline.types import PipelineConfig, WristTrack  # noqa: E402
+from worker.pipeline.video import decode as video  # noqa: E402
 
 CACHE = ROOT / "bench" / ".cache" / "release"
 METHODS = ("kinematic", "+wrist", "hybrid")
@@ -70,7 +73,7 @@ def bench_scene(i: int, seed: int) -> dict:
 def render(scene: dict) -> Path | None:
     """Render (cached) and return the output folder, or None when the scene does not render."""
     from worker.pipeline.errors import SceneError
-    from worker.pipeline.synth import render_scene
+    from worker.synth.clip import render_scene
 
     out = CACHE / scene["name"]
     if (out / "clip.mp4").is_file() and (out / "scene.json").is_file() and \
@@ -86,7 +89,7 @@ def render(scene: dict) -> Path | None:
 
 
 def true_wrist(scene: dict, frames: np.ndarray, noise_r: float, rng: np.random.Generator) -> WristTrack:
-    from worker.pipeline.synth import SceneRender, load_scene
+    from worker.synth.clip import SceneRender, load_scene
     from worker.train.dataset import wrist_and_ball_px
 
     sr = SceneRender(load_scene(scene))

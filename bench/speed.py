@@ -38,15 +38,18 @@ sys.path.insert(0, str(ROOT))
 
 import cv2  # noqa: E402
 
-from worker.pipeline import analyze, detect, track, video  # noqa: E402
+from worker.pipeline import analyze  # noqa: E402
+from worker.pipeline.detect import detectors as detect  # noqa: E402
+from worker.pipeline.track import tracker as track  # noqa: E402
 from worker.pipeline.types import PipelineConfig  # noqa: E402
+from worker.pipeline.video import decode as video  # noqa: E402
 
 CACHE = ROOT / "bench" / ".cache"
 
 
 def render_lab_clip(seconds: float) -> tuple[Path, Path]:
     """The lab scene cut to ``seconds``, rendered once and cached: (clip.mp4, calibration.json)."""
-    from worker.pipeline import synth
+    from worker.synth import clip as synth
 
     out = CACHE / f"speed-{seconds:g}s"
     clip, calib = out / "clip.mp4", out / "calibration.json"

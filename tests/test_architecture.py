@@ -1,4 +1,4 @@
-"""Rules of the house (CONVENTIONS.md), checked by import-linter and by reading the sources."""
+"""Rules of the house (docs/architecture.md), checked by import-linter and by reading the sources."""
 
 from __future__ import annotations
 
@@ -32,10 +32,12 @@ def _top_level_imports(path: Path) -> set[str]:
 def test_pipeline_imports_only_the_allowed_libraries() -> None:
     stdlib = set(sys.stdlib_module_names)
     offenders = {}
-    for path in sorted((ROOT / "worker" / "pipeline").glob("*.py")):
+    paths = sorted((ROOT / "worker" / "pipeline").rglob("*.py"))
+    assert len(paths) > 20, "the walk must reach the stage subpackages"
+    for path in paths:
         bad = {n for n in _top_level_imports(path) if n not in stdlib and n not in PIPELINE_ALLOWED}
         if bad:
-            offenders[path.name] = sorted(bad)
+            offenders[str(path.relative_to(ROOT))] = sorted(bad)
     assert not offenders, f"worker/pipeline must stay pure: {offenders}"
 
 

@@ -197,7 +197,7 @@ def _shot_doc(request: Request, job: Job, row: Shot) -> dict[str, Any] | None:
 
 
 def _calib_modules() -> Any:
-    from worker.pipeline import calibration as calib
+    from worker.pipeline.camera import calibration as calib
 
     return calib
 
@@ -325,7 +325,7 @@ def _board_from_points(points: Iterable[Any]) -> list[list[float]] | None:
 
 def _presets_for(width: int | None, height: int | None) -> list[dict[str, Any]]:
     """Lens presets as typed intrinsics, scaled to the video when the aspect ratio matches."""
-    from worker.pipeline import lens_presets
+    from worker.pipeline.camera import lens_presets
     from worker.pipeline.errors import CalibrationError
 
     calib = _calib_modules()

@@ -33,8 +33,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UsageError(Exception):
-    """A user's mistake on the command line (exit code 2)."""
+from worker.commands import UsageError  # noqa: E402  (re-exported: the commands raise it)
+
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:

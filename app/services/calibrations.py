@@ -19,7 +19,7 @@ from app import storage
 from app.db import write_transaction
 from app.errors import NotFound, Unprocessable
 from app.models import Calibration, Video, new_id
-from worker.pipeline.calibration import (
+from worker.pipeline.camera.calibration import (
     from_user_frame,
     load_calibration,
     project_points,

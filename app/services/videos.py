@@ -63,7 +63,7 @@ def probe_video(path: Path, *, settings: Settings) -> Any:
         Unprocessable: not decodable, or over the frame size / duration / frame-rate limits.
     """
     from worker.pipeline.errors import VideoError, VideoLimitsExceeded
-    from worker.pipeline.video import probe
+    from worker.pipeline.video.decode import probe
 
     try:
         info = probe(path, max_side_px=max(settings.max_video_width, settings.max_video_height),
@@ -264,7 +264,7 @@ def frame_jpeg(session: Session, *, video_id: str, index: int, settings: Setting
     source = storage.video_path(settings, video.stored_name)
     if not source.is_file():
         raise NotFound(f"the file of video {video_id} is missing")
-    from worker.pipeline.video import read_frame
+    from worker.pipeline.video.decode import read_frame
 
     try:
         with _decode_slots:

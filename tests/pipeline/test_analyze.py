@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from worker.pipeline import synth
 from worker.pipeline.analyze import analyze_video, config_from_options, refit_shot
 from worker.pipeline.errors import PipelineError
 from worker.pipeline.physics import release_angles
+from worker.synth import clip as synth
 
 SCENES = Path(__file__).resolve().parents[2] / "worker" / "scenes"
 

@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.pipeline import calibration as C
-from worker.pipeline import lens_presets
+from worker.pipeline.camera import calibration as C
+from worker.pipeline.camera import lens_presets
 from worker.pipeline.errors import CalibrationError, HandednessError
 from worker.pipeline.types import CameraPose, Intrinsics
 

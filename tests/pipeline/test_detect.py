@@ -25,7 +25,7 @@ from tests.pipeline.onnx_build import (
     build_wrong_input,
     build_wrong_layout,
 )
-from worker.pipeline.detect import (
+from worker.pipeline.detect.detectors import (
     ClassicBallDetector,
     OnnxBallDetector,
     fit_circle_robust,

@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from tests.pipeline import fit_helpers as fh
-from worker.pipeline import fit, physics
-from worker.pipeline.release import find_release
+from worker.pipeline import physics
+from worker.pipeline.fit import reprojection as fit
+from worker.pipeline.release.change_point import find_release
 from worker.pipeline.types import CameraPose, Flight, Intrinsics, Observation, PipelineConfig, Release
 
 CONFIG = PipelineConfig()

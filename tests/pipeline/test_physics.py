@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 
 from worker.pipeline import physics
-from worker.pipeline.fit import FIT_STEP_S
+from worker.pipeline.fit.reprojection import FIT_STEP_S
 from worker.pipeline.types import PhysicsParams
 
 

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 
 from tests.pipeline.onnx_build import build_pose_model, build_wrong_layout
+from worker.pipeline.body.pose import (
+    COCO_LEFT_WRIST,
+    COCO_RIGHT_WRIST,
+    YoloPoseEstimator,
+    shooter_wrist_track,
+)
 from worker.pipeline.errors import ModelError
-from worker.pipeline.pose import COCO_LEFT_WRIST, COCO_RIGHT_WRIST, YoloPoseEstimator, shooter_wrist_track
 from worker.pipeline.types import Flight, Observation
 
 
@@ -61,7 +66,7 @@ def test_the_wrist_that_holds_the_ball_is_chosen_and_tracked() -> None:
         f = int(frame[0, 0, 0])
         ball_v = 100.0 - 3 * max(0, f - 10)
         wrist_v = ball_v + 5 if f <= 10 else 100.0
-        from worker.pipeline.pose import PersonPose
+        from worker.pipeline.body.pose import PersonPose
         shooter = PersonPose(np.array([50, 50, 150, 300.0]), 0.9,
                              _kps((200.0, 250.0), COCO_RIGHT_WRIST, (102.0, wrist_v)))
         bystander = PersonPose(np.array([400, 50, 500, 300.0]), 0.9,

@@ -10,7 +10,7 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from worker.pipeline import pose_blazepose as bp
+from worker.pipeline.body import blazepose as bp
 from worker.pipeline.errors import ModelError
 
 

@@ -24,7 +24,10 @@ import numpy as np
 import pytest
 
 from tests.pipeline import fit_helpers as fh
-from worker.pipeline import analyze, calibration, physics, release, synth, track
+from worker.pipeline import analyze, physics
+from worker.pipeline.camera import calibration
+from worker.pipeline.release import change_point as release
+from worker.pipeline.track import tracker as track
 from worker.pipeline.types import (
     CalibrationInput,
     CalibrationPoint,
@@ -32,6 +35,7 @@ from worker.pipeline.types import (
     Observation,
     PipelineConfig,
 )
+from worker.synth import clip as synth
 
 SCENE = Path(__file__).resolve().parent / "scenes" / "apex_cropped_make.json"
 CONFIG = PipelineConfig()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from tests.pipeline import fit_helpers as fh
-from worker.pipeline import release
-from worker.pipeline.release import find_release, noise_from_differences
+from worker.pipeline.release import change_point as release
+from worker.pipeline.release.change_point import find_release, noise_from_differences
 from worker.pipeline.types import Flight, Observation, WristTrack
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from tests.pipeline.onnx_build import build_wrong_input, build_wrong_layout
-from worker.pipeline import release
-from worker.pipeline import release_net as rn
 from worker.pipeline.errors import ModelError
+from worker.pipeline.release import change_point as release
+from worker.pipeline.release import net as rn
 from worker.pipeline.types import Flight, Observation, Release, WristTrack
 
 # ------------------------------------------------------------------ score-step rule
@@ -134,7 +134,7 @@ def test_refine_release_without_model_raises_and_without_wrist_keeps_candidate(t
 
 def _render_case(push: str):
     """A small lab scene: frames around the release, the true wrist, a flight of true ball centres."""
-    from worker.pipeline.synth import SceneRender, load_scene, release_frame
+    from worker.synth.clip import SceneRender, load_scene, release_frame
     from worker.train.dataset import random_scene, wrist_and_ball_px
 
     rng = np.random.default_rng(7)

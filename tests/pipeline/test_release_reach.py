@@ -11,9 +11,9 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from tests.pipeline.test_release_net import _constant_score_model
-from worker.pipeline import pose_blazepose as bp
-from worker.pipeline import release_net as rn
-from worker.pipeline.pose import COCO_LEFT_WRIST, COCO_RIGHT_WRIST, PersonPose, shooter_wrist_track
+from worker.pipeline.body import blazepose as bp
+from worker.pipeline.body.pose import COCO_LEFT_WRIST, COCO_RIGHT_WRIST, PersonPose, shooter_wrist_track
+from worker.pipeline.release import net as rn
 from worker.pipeline.types import Flight, Observation, Release, WristTrack
 
 R = 8.0
@@ -183,8 +183,8 @@ def test_a_seed_crop_that_misses_most_of_the_person_is_recropped_on_the_same_fra
 
 def test_a_pose_model_path_opens_the_backend_its_layout_says(tmp_path: Path) -> None:
     from tests.pipeline.onnx_build import build_pose_model
+    from worker.pipeline.body.pose import YoloPoseEstimator, open_estimator
     from worker.pipeline.errors import ModelError
-    from worker.pipeline.pose import YoloPoseEstimator, open_estimator
 
     blaze = open_estimator(_bright_presence_model(tmp_path / "b.onnx", np.full((33, 2), 128.0)))
     assert isinstance(blaze, bp.BlazePoseEstimator)

@@ -15,10 +15,10 @@ import pytest
 
 from tests.pipeline.synth_helpers import ffprobe, read_truth, shipped, small_lab_scene, variant
 from worker.pipeline.errors import SceneError
-from worker.pipeline.synth import SceneRender, load_scene, release_frame, render_scene
-from worker.pipeline.synth_camera import TrueCamera, camera_rotation
-from worker.pipeline.synth_physics import Air, release_velocity, spin_vector
-from worker.pipeline.synth_render import SphereMotion
+from worker.synth.camera import TrueCamera, camera_rotation
+from worker.synth.clip import SceneRender, load_scene, release_frame, render_scene
+from worker.synth.physics import Air, release_velocity, spin_vector
+from worker.synth.render import SphereMotion
 
 REPO = Path(__file__).resolve().parents[2]
 

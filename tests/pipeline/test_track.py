@@ -22,8 +22,8 @@ from tests.pipeline.detect_helpers import (
     shot_states,
     with_impact,
 )
-from worker.pipeline.detect import ClassicBallDetector
-from worker.pipeline.track import split_flights, track_video
+from worker.pipeline.detect.detectors import ClassicBallDetector
+from worker.pipeline.track.tracker import split_flights, track_video
 from worker.pipeline.types import Observation, PipelineConfig
 
 W, H = 640, 360
@@ -227,7 +227,7 @@ def test_tracking_an_encoded_clip_matches_the_truth(tmp_path: Path) -> None:
 def _render(name: str, out: Path) -> tuple[Path, dict, dict]:
     import json
 
-    from worker.pipeline import synth
+    from worker.synth import clip as synth
 
     synth.render_scene(synth.load_scene(Path(__file__).resolve().parents[2] / "worker" / "scenes" / f"{name}.json"),
                        out)
@@ -257,7 +257,7 @@ def _truth_uv(out: Path, truth: dict, times_s: np.ndarray) -> np.ndarray:
 def test_flights_of_the_renderers_scenes(tmp_path: Path, scene: str) -> None:
     from fractions import Fraction
 
-    from worker.pipeline import video
+    from worker.pipeline.video import decode as video
 
     clip, shots, truth = _render(scene, tmp_path)
     info = video.probe(clip)
@@ -308,7 +308,8 @@ def _shrunk(name: str, dest: Path, width: int = 640) -> Path:
 def test_every_shot_of_a_multi_shot_session_and_no_other(tmp_path: Path, scene: str) -> None:
     import json
 
-    from worker.pipeline import synth, video
+    from worker.pipeline.video import decode as video
+    from worker.synth import clip as synth
 
     scene_path = _shrunk(scene, tmp_path / "scene.json")
     synth.render_scene(synth.load_scene(scene_path), tmp_path / "out")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from tests.pipeline.validate_helpers import Session, ShotSpec, motive_csv_text
-from worker.pipeline import validate
 from worker.pipeline.errors import TruthError
-from worker.pipeline.truth_io import load_truth, parse_axis_remap, write_truth_csv
+from worker.validation import validate
+from worker.validation.truth_io import load_truth, parse_axis_remap, write_truth_csv
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +147,7 @@ def test_uneven_sampling_is_refused(tmp_path):
 
 def test_missing_rows_become_gaps():
     """The renderer writes rows only while a ball is in the scene: missing rows are gaps, not errors."""
-    from worker.pipeline.truth_io import Truth, regrid
+    from worker.validation.truth_io import Truth, regrid
 
     session = Session([ShotSpec(1.0013), ShotSpec(3.7021)], 5.0)
     full = session.truth()

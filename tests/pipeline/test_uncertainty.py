@@ -18,11 +18,16 @@ import pytest
 
 from tests.pipeline import fit_helpers as fh
 from tests.pipeline import synth_helpers as sh
-from worker.pipeline import calibration as C
-from worker.pipeline import fit, physics, release, synth, track, uncertainty
+from worker.pipeline import physics
 from worker.pipeline.analyze import config_from_options, prepare_calibration, track_clip
+from worker.pipeline.camera import calibration as C
 from worker.pipeline.errors import CalibrationError
+from worker.pipeline.fit import reprojection as fit
+from worker.pipeline.fit import uncertainty
+from worker.pipeline.release import change_point as release
+from worker.pipeline.track import tracker as track
 from worker.pipeline.types import Intrinsics, PipelineConfig
+from worker.synth import clip as synth
 
 CONFIG = PipelineConfig()
 # Court marks, the rim and the backboard's corners (metres; X toward the basket, Y up).

@@ -19,10 +19,11 @@ from tests.pipeline.validate_helpers import (
     render_drop_clip,
     result_doc,
 )
-from worker.pipeline import physics, validate
+from worker.pipeline import physics
 from worker.pipeline.errors import TruthError
-from worker.pipeline.report import format_table, write_report
-from worker.pipeline.truth_io import Truth, write_truth_csv
+from worker.validation import validate
+from worker.validation.report import format_table, write_report
+from worker.validation.truth_io import Truth, write_truth_csv
 
 FPS = 120000 / 1001
 REPO = Path(__file__).resolve().parents[2]
@@ -427,8 +428,8 @@ def test_cli_sync(tmp_path, drop_clip):
 
 def test_renderer_truth(tmp_path):
     """One extra check on the real renderer's truth.csv (buoyancy, Magnus lift, a shooter's hand)."""
-    synth = pytest.importorskip("worker.pipeline.synth", reason="the renderer (worker/pipeline/synth.py) is not in this build")
-    from worker.pipeline.truth_io import load_truth
+    synth = pytest.importorskip("worker.synth.clip", reason="the renderer (worker/pipeline/synth.py) is not in this build")
+    from worker.validation.truth_io import load_truth
 
     scene = REPO / "worker" / "scenes" / "test_small.json"
     synth.render_scene(scene, tmp_path)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from tests.pipeline import video_helpers as vh
-from worker.pipeline import video as V
 from worker.pipeline.errors import VideoError, VideoLimitsExceeded, VideoTruncated
+from worker.pipeline.video import decode as V
 
 NTSC120 = Fraction(120000, 1001)
 REAL_PHONE_CLIP = Path("/work/shared/real/freethrow-indoor-side-1080p60.mp4")

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from worker.pipeline import physics
-from worker.pipeline.truth_io import Truth
 from worker.pipeline.types import PhysicsParams
+from worker.validation.truth_io import Truth
 
 STUDY_PHYSICS = PhysicsParams(g_mps2=9.81, buoyancy=False)
 BALL_R = 0.12

@@ -126,7 +126,7 @@ def test_train_release_command_renders_trains_and_reports(tmp_path: Path, capsys
     printed = json.loads(capsys.readouterr().out)
     assert printed["clips"]["train"] >= 1 and printed["clips"]["validation"] >= 1
     assert len(list((tmp_path / "d" / "synthetic").glob("*.npz"))) >= 1
-    from worker.pipeline.release_net import ReleaseNet
+    from worker.pipeline.release.net import ReleaseNet
 
     s = ReleaseNet(out).scores(np.zeros((2, 12, 96, 96), np.float32))
     assert s.shape == (2,)

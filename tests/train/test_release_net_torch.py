@@ -10,7 +10,7 @@ import onnx
 import pytest
 import torch
 
-from worker.pipeline import release_net as rn
+from worker.pipeline.release import net as rn
 from worker.train import dataset
 from worker.train.release_net_torch import Branch, ReleaseRelationNet, export_onnx
 from worker.train.train import TrainConfig, shots_of, step_rule_errors, train

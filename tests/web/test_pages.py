@@ -126,7 +126,7 @@ def test_a_preset_carries_its_focal_tolerance_into_the_solve(client: TestClient)
     """A phone preset's focal length is known to about 10 %: the numbers the page fills in say so, and a
     solve with them reports it (typed numbers without it are 'given', a tighter 2 %)."""
     from web.pages import _presets_for
-    from worker.pipeline import lens_presets
+    from worker.pipeline.camera import lens_presets
 
     presets = {p["id"]: p for p in _presets_for(640, 360)}
     phone = next(name for name in presets if name.startswith("phone"))

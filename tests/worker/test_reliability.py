@@ -248,7 +248,7 @@ def test_q6_source_missing_fails_once_with_a_reason(env: Env, workers: Workers) 
 
 
 def test_q6_unreadable_video_fails_after_one_attempt(env: Env, workers: Workers) -> None:
-    pytest.importorskip("worker.pipeline.video")
+    pytest.importorskip("worker.pipeline.video.decode")
     rng = __import__("numpy").random.default_rng(6)
     vid = add_video(env, content=rng.integers(0, 256, 50_000, dtype="uint8").tobytes())
     (jid,) = add_jobs(env, 1, {}, video_id=vid)

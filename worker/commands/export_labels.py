@@ -76,7 +76,7 @@ def collect_labels(database_url: str | None, data_dir: Path) -> list[dict[str, A
 def run(args: argparse.Namespace) -> int:
     import os
 
-    from worker.cli import UsageError
+    from worker.commands import UsageError
 
     data_dir = Path(args.data_dir or os.environ.get("MONOSHOT_DATA_DIR", "./data"))
     if not data_dir.is_dir():

@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
 
     from app.config import SettingsError, load_settings
     from app.db import current_revision, head_revision, make_engine, upgrade_head
-    from worker.cli import UsageError
+    from worker.commands import UsageError
 
     try:
         settings = load_settings(**({"database_url": args.database_url} if args.database_url else {}))

@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _describe(path: Path) -> str:
-    from worker.pipeline.release_net import ReleaseNet
+    from worker.pipeline.release.net import ReleaseNet
 
     if not path.is_file():
         return f"{path}: missing"
@@ -310,8 +310,8 @@ def install_pose(models_dir: Path, wheel: Path | None = None) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from worker.cli import UsageError
-    from worker.pipeline.release_net import DEFAULT_MODEL
+    from worker.commands import UsageError
+    from worker.pipeline.release.net import DEFAULT_MODEL
 
     print(_describe(DEFAULT_MODEL))
     models_dir = Path(args.models_dir) if args.models_dir else DEFAULT_MODEL.parent

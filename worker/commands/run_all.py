@@ -65,7 +65,7 @@ def _wait_healthy(url: str, proc: subprocess.Popen[bytes], timeout_s: float) -> 
 
 def run(args: argparse.Namespace) -> int:
     from app.config import Settings
-    from worker.cli import UsageError
+    from worker.commands import UsageError
     from worker.commands.worker_cmd import _configure_logging
 
     if args.concurrency < 1:

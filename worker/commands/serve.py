@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
 
     from app.config import SettingsError, load_settings
     from app.main import create_app
-    from worker.cli import UsageError
+    from worker.commands import UsageError
 
     try:
         settings = load_settings()

@@ -36,8 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from worker.cli import UsageError
-    from worker.pipeline.synth import render_scene
+    from worker.commands import UsageError
+    from worker.synth.clip import render_scene
 
     if args.list:
         for name, path in shipped_scenes().items():

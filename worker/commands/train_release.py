@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from worker.cli import UsageError
+    from worker.commands import UsageError
     from worker.commands._progress import ProgressBar
 
     try:

@@ -46,10 +46,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from worker.pipeline import truth_io, validate
     from worker.pipeline.errors import TruthError
-    from worker.pipeline.report import format_table, write_report
     from worker.pipeline.types import PhysicsParams
+    from worker.validation import truth_io, validate
+    from worker.validation.report import format_table, write_report
 
     truth = truth_io.load_truth(args.truth, fmt=args.truth_format, axis_remap=args.axis_remap,
                                 rigid_body=args.rigid_body, length_units=args.length_units)

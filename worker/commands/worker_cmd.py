@@ -31,7 +31,7 @@ def _configure_logging(verbose: bool = False) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.config import get_settings
-    from worker.cli import UsageError
+    from worker.commands import UsageError
     from worker.runner import Worker
 
     if args.concurrency < 1:
@@ -51,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("-v", "--verbose", action="store_true")
     add_arguments(parser)
     args = parser.parse_args(argv)
-    from worker.cli import UsageError
+    from worker.commands import UsageError
 
     try:
         return run(args)

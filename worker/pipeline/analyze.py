@@ -19,11 +19,18 @@ from typing import Any
 
 import numpy as np
 
-from . import calibration as calib_mod
-from . import detect, fit, physics, pose, release, release_net, track, uncertainty, video
-from .errors import PipelineError
-from .options import config_from_options
-from .types import (
+from worker.pipeline import physics
+from worker.pipeline.body import pose
+from worker.pipeline.camera import calibration as calib_mod
+from worker.pipeline.detect import detectors as detect
+from worker.pipeline.errors import PipelineError
+from worker.pipeline.fit import reprojection as fit
+from worker.pipeline.fit import uncertainty
+from worker.pipeline.options import config_from_options
+from worker.pipeline.release import change_point as release
+from worker.pipeline.release import net as release_net
+from worker.pipeline.track import tracker as track
+from worker.pipeline.types import (
     CalibrationInput,
     CalibrationReport,
     Flight,
@@ -35,6 +42,7 @@ from .types import (
     VideoInfo,
     WristTrack,
 )
+from worker.pipeline.video import decode as video
 
 log = logging.getLogger(__name__)
 

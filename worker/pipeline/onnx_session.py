@@ -10,7 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .errors import ModelError
+from worker.pipeline.errors import ModelError
+
+#: The models shipped with (or installed into) the package: worker/models/.
+SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 
 
 def open_session(path: str | Path, what: str, missing_hint: str, threads: int | None = None) -> Any:

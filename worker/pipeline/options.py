@@ -20,8 +20,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any, Literal
 
-from .errors import PipelineError
-from .types import PhysicsParams, PipelineConfig
+from worker.pipeline.errors import PipelineError
+from worker.pipeline.types import PhysicsParams, PipelineConfig
 
 
 class OptionError(PipelineError):

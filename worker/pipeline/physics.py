@@ -19,7 +19,7 @@ import math
 import numpy as np
 from scipy.optimize import brentq, least_squares
 
-from .types import PhysicsParams
+from worker.pipeline.types import PhysicsParams
 
 DEFAULT_STEP_S = 1.0 / 40.0
 

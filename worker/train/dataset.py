@@ -33,8 +33,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from worker.pipeline import release_net as rn
 from worker.pipeline.errors import SceneError
+from worker.pipeline.release import net as rn
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ def synthetic_clip_samples(scene: dict, rng: np.random.Generator, offsets: tuple
 
     Returns None when the scene does not render (SceneError) or no release is in the picture.
     """
-    from worker.pipeline.synth import SceneRender, load_scene, release_frame
+    from worker.synth.clip import SceneRender, load_scene, release_frame
 
     try:
         sr = SceneRender(load_scene(scene))
@@ -253,7 +253,7 @@ def build_label_set(labels_dir: str | Path, out_dir: str | Path, rng: np.random.
     Returns:
         The ``.npz`` files written (one per shot).
     """
-    from worker.pipeline import video
+    from worker.pipeline.video import decode as video
 
     src = Path(labels_dir)
     doc = json.loads((src / "labels.json").read_text(encoding="utf-8"))

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from worker.pipeline.release_net import IN_CHANNELS, INPUT_NAME, OUTPUT_NAME, PATCH_PX
+from worker.pipeline.release.net import IN_CHANNELS, INPUT_NAME, OUTPUT_NAME, PATCH_PX
 
 FEATURE_DIM = 128
 

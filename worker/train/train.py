@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from worker.pipeline import release_net as rn
+from worker.pipeline.release import net as rn
 
 from .dataset import ClipSamples, load_clips, split_by_clip
 from .release_net_torch import ReleaseRelationNet, export_onnx

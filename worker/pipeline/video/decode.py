@@ -30,8 +30,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import VideoError, VideoLimitsExceeded, VideoTruncated
-from .types import VideoInfo
+from worker.pipeline.errors import VideoError, VideoLimitsExceeded, VideoTruncated
+from worker.pipeline.types import VideoInfo
 
 log = logging.getLogger(__name__)
 

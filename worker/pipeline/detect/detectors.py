@@ -26,9 +26,9 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from .errors import ModelError
-from .onnx_session import open_session
-from .types import Detection, PipelineConfig
+from worker.pipeline.errors import ModelError
+from worker.pipeline.onnx_session import open_session
+from worker.pipeline.types import Detection, PipelineConfig
 
 log = logging.getLogger(__name__)
 

@@ -34,12 +34,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .errors import SceneError
-from .synth_background import render_background, scene_world
-from .synth_camera import TrueCamera
-from .synth_physics import BallPath, build_ball_path, release_velocity
-from .synth_render import BallRenderer, SensorNoise, SphereMotion, rotation_about
-from .synth_scene import Scene, load_scene, scene_from_dict
+from worker.pipeline.errors import SceneError
+from worker.synth.background import render_background, scene_world
+from worker.synth.camera import TrueCamera
+from worker.synth.physics import BallPath, build_ball_path, release_velocity
+from worker.synth.render import BallRenderer, SensorNoise, SphereMotion, rotation_about
+from worker.synth.scene import Scene, load_scene, scene_from_dict
 
 __all__ = ["Scene", "load_scene", "scene_from_dict", "render_scene", "SceneRender", "TRUTH_RATE_HZ",
            "fps_string", "release_frame"]
@@ -103,7 +103,7 @@ class SceneRender:
         self.noise = SensorNoise(self.background.shape, ex.noise_sigma, self.rng_noise)
         self.shooter = None
         if ex.shooter and self.paths:
-            from .synth_shooter import Shooter
+            from worker.synth.shooter import Shooter
 
             self.shooter = Shooter(scene, self.cam, self.paths)
         self.rolling = self._rolling_motion()

@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
-from . import physics
-from .errors import TruthError
-from .truth_io import Truth, regrid
-from .types import PhysicsParams
+from worker.pipeline import physics
+from worker.pipeline.errors import TruthError
+from worker.pipeline.types import PhysicsParams
+from worker.validation.truth_io import Truth, regrid
 
 logger = logging.getLogger(__name__)
 
@@ -1089,11 +1089,11 @@ def _orange_track(clip: str | Path, max_frames: int | None, detector: str = "aut
     vs = np.full(len(frames), np.nan)
     name = "simple"
     try:
-        from . import detect as detect_mod
+        from worker.pipeline.detect import detectors as detect_mod
     except ImportError:
         detect_mod = None  # type: ignore[assignment]
     if detector != "simple" and detect_mod is not None and hasattr(detect_mod, "make_detector"):
-        from .types import PipelineConfig
+        from worker.pipeline.types import PipelineConfig
 
         det = detect_mod.make_detector(PipelineConfig(), (w, h))
         name = "engine-classic"
@@ -1132,7 +1132,7 @@ def _read_clip(clip: str | Path, max_frames: int | None) -> tuple[list[np.ndarra
     if not path.is_file():
         raise TruthError(f"sync clip not found: {path}")
     try:
-        from . import video as video_mod
+        from worker.pipeline.video import decode as video_mod
     except ImportError:
         video_mod = None  # type: ignore[assignment]
     frames: list[np.ndarray] = []

@@ -14,9 +14,9 @@ import math
 import cv2
 import numpy as np
 
-from .synth_camera import TrueCamera
-from .synth_physics import RIM_RADIUS_M, Box, Rim, World
-from .synth_scene import Scene
+from worker.synth.camera import TrueCamera
+from worker.synth.physics import RIM_RADIUS_M, Box, Rim, World
+from worker.synth.scene import Scene
 
 # Court geometry (NBA, metres) in our frame: origin on the floor at the middle of the free-throw
 # line, X toward the basket, Y up, Z toward the camera side.

@@ -32,9 +32,15 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from . import lens_presets
-from .errors import CalibrationError, HandednessError
-from .types import CalibrationInput, CalibrationPoint, CalibrationReport, CameraPose, Intrinsics
+from worker.pipeline.camera import lens_presets
+from worker.pipeline.errors import CalibrationError, HandednessError
+from worker.pipeline.types import (
+    CalibrationInput,
+    CalibrationPoint,
+    CalibrationReport,
+    CameraPose,
+    Intrinsics,
+)
 
 log = logging.getLogger(__name__)
 

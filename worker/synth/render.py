@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .synth_camera import TrueCamera
+from worker.synth.camera import TrueCamera
 
 BALL_BGR = np.array([38.0, 98.0, 228.0], dtype=np.float32)  # basketball orange (B, G, R)
 SEAM_BGR = np.array([28.0, 28.0, 32.0], dtype=np.float32)

@@ -33,9 +33,17 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from . import calibration, fit
-from .errors import PipelineError
-from .types import CalibrationInput, CalibrationReport, Flight, PipelineConfig, Release, ShotFit
+from worker.pipeline.camera import calibration
+from worker.pipeline.errors import PipelineError
+from worker.pipeline.fit import reprojection as fit
+from worker.pipeline.types import (
+    CalibrationInput,
+    CalibrationReport,
+    Flight,
+    PipelineConfig,
+    Release,
+    ShotFit,
+)
 
 log = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .types import Flight, Observation, Release, WristTrack
+from worker.pipeline.types import Flight, Observation, Release, WristTrack
 
 logger = logging.getLogger(__name__)
 

@@ -32,8 +32,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from .errors import SceneError
-from .synth_scene import PhysicsSpec, ShotSpec
+from worker.pipeline.errors import SceneError
+from worker.synth.scene import PhysicsSpec, ShotSpec
 
 RIM_RADIUS_M = 0.2286  # inner radius of an 18 in ring
 RIM_TUBE_M = 0.008

@@ -42,10 +42,18 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from . import physics
-from .errors import PipelineError
-from .release import noise_from_differences
-from .types import CameraPose, Flight, Intrinsics, PhysicsParams, PipelineConfig, Release, ShotFit
+from worker.pipeline import physics
+from worker.pipeline.errors import PipelineError
+from worker.pipeline.release.change_point import noise_from_differences
+from worker.pipeline.types import (
+    CameraPose,
+    Flight,
+    Intrinsics,
+    PhysicsParams,
+    PipelineConfig,
+    Release,
+    ShotFit,
+)
 
 logger = logging.getLogger(__name__)
 

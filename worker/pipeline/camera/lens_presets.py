@@ -38,8 +38,8 @@ factor; the calibration solve cannot detect a wrong fx from a few points, so say
 
 from __future__ import annotations
 
-from .errors import CalibrationError
-from .types import Intrinsics
+from worker.pipeline.errors import CalibrationError
+from worker.pipeline.types import Intrinsics
 
 _PRESETS: dict[str, Intrinsics] = {
     "gopro-hero7-black-linear-1080p": Intrinsics(

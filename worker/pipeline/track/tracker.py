@@ -33,8 +33,8 @@ import cv2
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from .detect import BallDetector
-from .types import Detection, Flight, Observation, PipelineConfig
+from worker.pipeline.detect.detectors import BallDetector
+from worker.pipeline.types import Detection, Flight, Observation, PipelineConfig
 
 log = logging.getLogger(__name__)
 

@@ -26,9 +26,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .errors import ModelError
-from .onnx_session import open_session
-from .pose import PersonPose
+from worker.pipeline.body.pose import PersonPose
+from worker.pipeline.errors import ModelError
+from worker.pipeline.onnx_session import SHIPPED_MODELS_DIR, open_session
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ ROI_MARGIN = 1.35       # crop side = margin x the larger side of the visible la
 MIN_VISIBILITY = 0.5
 MIN_PRESENCE = 0.5
 SEED_REFINES = 3        # re-crops from the landmarks on the first frame after a seed crop
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "pose_landmark_full.onnx"
+DEFAULT_MODEL = SHIPPED_MODELS_DIR / "pose_landmark_full.onnx"
 
 # COCO keypoint index -> BlazePose landmark index
 COCO_FROM_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)

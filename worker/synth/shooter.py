@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .synth_camera import TrueCamera
-from .synth_physics import BallPath
-from .synth_scene import Scene
+from worker.synth.camera import TrueCamera
+from worker.synth.physics import BallPath
+from worker.synth.scene import Scene
 
 SKIN = (135.0, 160.0, 200.0)
 SHIRT = (150.0, 70.0, 35.0)

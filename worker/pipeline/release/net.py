@@ -33,9 +33,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .errors import ModelError
-from .onnx_session import open_session
-from .types import Flight, Release, WristTrack
+from worker.pipeline.errors import ModelError
+from worker.pipeline.onnx_session import SHIPPED_MODELS_DIR, open_session
+from worker.pipeline.types import Flight, Release, WristTrack
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ STEP_MIN = 0.3           # a step below this is "unsure": the fallback stands (v
 LOW_BEFORE = 0.35        # mean score before the step must be below this...
 HIGH_AFTER = 0.65        # ...and after it above this, or the net is unsure
 HAND_REACH_R = 3.25      # a wrist farther than this (ball radii) from the ball's centre is not holding it
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "release_net.onnx"
+DEFAULT_MODEL = SHIPPED_MODELS_DIR / "release_net.onnx"
 
 
 def window_px(radius_px: float) -> float:
@@ -437,7 +437,7 @@ def _release_at(flight: Flight, base: Release, frame: int, fps: float, frac: flo
     (on the flight's own time base), good to ``sigma_frames``; the release frame is the first video
     frame at or after that time (observed or not, ``release.frame_at_or_after``), the first flight
     index the first observation at or after it."""
-    from .release import first_index_at_or_after, frame_at_or_after
+    from worker.pipeline.release.change_point import first_index_at_or_after, frame_at_or_after
 
     obs = flight.observations
     # time of a frame on the flight's own time base (its first observation anchors it)
@@ -463,7 +463,7 @@ def hybrid_release(flight: Flight, fps: float, wrist: WristTrack | None,
         flight: the tracked ball. fps: frame rate. wrist: the shooting wrist around the release (None:
         the kinematic release). read_frame: frame index -> BGR image. model_path: None for the default.
     """
-    from . import release as release_mod
+    from worker.pipeline.release import change_point as release_mod
 
     kin = release_mod.find_release(flight, fps)
     if wrist is None:

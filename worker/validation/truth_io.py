@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TruthError
+from worker.pipeline.errors import TruthError
 
 logger = logging.getLogger(__name__)
 

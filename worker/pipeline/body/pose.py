@@ -19,10 +19,10 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from .detect import letterbox
-from .errors import ModelError
-from .onnx_session import open_session
-from .types import Flight, WristTrack
+from worker.pipeline.detect.detectors import letterbox
+from worker.pipeline.errors import ModelError
+from worker.pipeline.onnx_session import open_session
+from worker.pipeline.types import Flight, WristTrack
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +105,7 @@ def open_estimator(spec: str | Path, conf_threshold: float = 0.25, nms_iou: floa
     Raises:
         ModelError: the file is missing or neither layout.
     """
-    from . import pose_blazepose
+    from worker.pipeline.body import blazepose as pose_blazepose
 
     if str(spec) == "blazepose":
         return pose_blazepose.BlazePoseEstimator()
@@ -146,7 +146,7 @@ def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callab
     Returns:
         WristTrack, or None when no person's wrist comes near the ball.
     """
-    from .release_net import ball_track
+    from worker.pipeline.release.net import ball_track
 
     lo = max(0, candidate_frame - before)
     first_obs = min((o.frame for o in flight.observations), default=lo)

@@ -18,7 +18,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-from .errors import SceneError
+from worker.pipeline.errors import SceneError
 
 BACKGROUNDS = ("lab", "court", "plain")
 # Court geometry overrides (metres), see synth_background.COURT for the defaults (NBA).
@@ -357,7 +357,7 @@ def _camera(r: _Reader) -> CameraSpec:
     if r.has("look_at_m"):
         if r.has("yaw_deg") or r.has("pitch_deg"):
             raise SceneError("scene: give either camera.look_at_m or camera.yaw_deg/pitch_deg, not both")
-        from .synth_camera import yaw_pitch_towards
+        from worker.synth.camera import yaw_pitch_towards
 
         target = r.vec("look_at_m", 3)
         if math.dist(target, position) < 1e-6:
