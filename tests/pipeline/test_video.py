@@ -313,3 +313,25 @@ def test_frame_window_reads_runs_frame_accurately(tmp_path: Path, kind: str,
     with pytest.raises(VideoError) as err:
         window(500)
     assert err.value.code == "frame_out_of_range"
+
+
+def test_edit_list_trimmed_leading_frames_are_not_counted(tmp_path: Path) -> None:
+    """A stream cut between keyframes without re-encoding keeps the samples back to the keyframe and
+    an edit list that hides them (what phones and editors write: negative timestamps). Players show
+    only the frames inside the edit; the probe must count those, or a complete clip reads as
+    truncated ("decoded 45 of 60")."""
+    src = vh.make_counter_clip(tmp_path / "c.mp4", 90, Fraction(30), gop=30)
+    cut = vh.remux(src, tmp_path / "cut.mp4", [])
+    subprocess.run([vh.FFMPEG, "-v", "error", "-y", "-ss", "1.5", "-i", str(src), "-c", "copy", str(cut)],
+                   check=True, timeout=60)
+    declared = subprocess.run([vh.FFPROBE, "-v", "error", "-select_streams", "v:0", "-show_entries",
+                               "stream=nb_frames", "-of", "csv=p=0", str(cut)],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    assert int(declared) > vh.ffprobe_frame_count(cut), "the clip must hold samples the edit list hides"
+    info = V.probe(cut)
+    assert info.frame_count == vh.ffprobe_frame_count(cut) == 45
+    frames = [(i, t, vh.read_counter(f)) for i, t, f in V.iter_frames(cut)]
+    assert len(frames) == 45
+    assert [c for _, _, c in frames] == list(range(45, 90))
+    assert frames[0][1] == 0.0 and abs(frames[-1][1] - 44 / 30) < 1e-6
+    assert abs(info.duration_s - 1.5) < 0.05

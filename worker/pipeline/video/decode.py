@@ -69,7 +69,7 @@ class _Mp4Track:
     height: int
     timescale: int
     duration: int
-    n_samples: int
+    n_samples: int  # samples the player shows: those inside the edit list when there is one
     dominant_delta: int
     single_delta: bool
     codec: str
@@ -118,7 +118,58 @@ def _child(data: bytes, start: int, end: int, name: bytes) -> tuple[int, int] | 
     return None
 
 
-def _parse_trak(data: bytes, start: int, end: int) -> _Mp4Track | None:
+def _table(data: bytes, box: tuple[int, int] | None, row: int, fmt: str) -> list[tuple[int, ...]]:
+    """The rows of a full box holding ``version/flags, entry count, rows`` (stts, ctts, elst v0)."""
+    if box is None or box[1] - box[0] < 8:
+        return []
+    n = struct.unpack(">I", data[box[0] + 4:box[0] + 8])[0]
+    n = min(n, (box[1] - box[0] - 8) // row)
+    return [struct.unpack(fmt, data[box[0] + 8 + row * i:box[0] + 8 + row * (i + 1)]) for i in range(n)]
+
+
+def _edit_window(data: bytes, start: int, end: int, timescale: int, movie_timescale: int
+                 ) -> tuple[float, float] | None:
+    """The media-time span ``[t0, t1)`` (track timescale) a track's edit list shows, or None.
+
+    Phones write an edit list that trims leading samples (their composition times are negative or
+    before ``media_time``): players and FFmpeg decode but never show them, so the count of frames a
+    clip really has is the count inside this window, not the sample table's. Only the first
+    non-empty edit is used (one segment is what cameras write); a dwell or an empty edit at the
+    start shifts nothing a viewer counts as a frame.
+    """
+    edts = _child(data, start, end, b"edts")
+    elst = _child(data, *edts, b"elst") if edts else None
+    if elst is None or movie_timescale <= 0:
+        return None
+    version = data[elst[0]]
+    rows = _table(data, elst, 20, ">QqHH") if version == 1 else _table(data, elst, 12, ">IiHH")
+    for seg_duration, media_time, _rate_int, _rate_frac in rows:
+        if media_time < 0:
+            continue  # an empty edit (a pause before the media starts)
+        t0 = float(media_time)
+        span = seg_duration * timescale / movie_timescale
+        return (t0, t0 + span) if span > 0 else (t0, math.inf)
+    return None
+
+
+def _samples_in_window(stts: list[tuple[int, ...]], ctts: list[tuple[int, ...]], window: tuple[float, float]
+                       ) -> int:
+    """How many samples have a composition time (decode time + ctts offset) inside ``window``."""
+    offsets = [off for count, off in ctts for _ in range(count)]
+    dts = 0
+    shown = 0
+    index = 0
+    for count, delta in stts:
+        for _ in range(count):
+            pts = dts + (offsets[index] if index < len(offsets) else 0)
+            if window[0] <= pts < window[1]:
+                shown += 1
+            dts += delta
+            index += 1
+    return shown
+
+
+def _parse_trak(data: bytes, start: int, end: int, movie_timescale: int = 0) -> _Mp4Track | None:
     mdia = _child(data, start, end, b"mdia")
     if mdia is None:
         return None
@@ -140,15 +191,20 @@ def _parse_trak(data: bytes, start: int, end: int) -> _Mp4Track | None:
     stts = _child(data, *stbl, b"stts")
     if stts is None:
         return None
-    n_entries = struct.unpack(">I", data[stts[0] + 4:stts[0] + 8])[0]
+    runs = _table(data, stts, 8, ">II")
     counts: dict[int, int] = {}
     n_samples = 0
-    for i in range(min(n_entries, (stts[1] - stts[0] - 8) // 8)):
-        count, delta = struct.unpack(">II", data[stts[0] + 8 + 8 * i:stts[0] + 16 + 8 * i])
+    for count, delta in runs:
         counts[delta] = counts.get(delta, 0) + count
         n_samples += count
     if not counts:
         return None
+    window = _edit_window(data, start, end, timescale, movie_timescale)
+    if window is not None:
+        shown = _samples_in_window(runs, _table(data, _child(data, *stbl, b"ctts"), 8, ">Ii"), window)
+        if 0 < shown < n_samples:
+            duration = int(round(window[1] - window[0]))
+            n_samples = shown
     dominant = max(counts, key=lambda d: counts[d])
     near = {d: c for d, c in counts.items() if abs(d - dominant) <= 0.05 * dominant}
     mean_delta = sum(d * c for d, c in near.items()) / sum(near.values())
@@ -192,9 +248,14 @@ def _mp4_video_track(path: Path) -> _Mp4Track | None:
                         return None
                     f.seek(pos + hl)
                     data = f.read(box - hl)
+                    mvhd = _child(data, 0, len(data), b"mvhd")
+                    movie_timescale = 0
+                    if mvhd is not None and mvhd[1] - mvhd[0] >= 24:
+                        at = mvhd[0] + (20 if data[mvhd[0]] == 1 else 12)
+                        movie_timescale = struct.unpack(">I", data[at:at + 4])[0]
                     for t, b, e in _boxes(data, 0, len(data)):
                         if t == b"trak":
-                            trk = _parse_trak(data, b, e)
+                            trk = _parse_trak(data, b, e, movie_timescale)
                             if trk is not None:
                                 return trk
                     return None
