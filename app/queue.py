@@ -1,4 +1,4 @@
-"""The job queue: the ONLY module that changes job state (house rule 4).
+"""The job queue: the ONLY module that changes job state (docs/architecture.md, rule 4).
 
 Design (after Oban, Solid Queue and procrastinate): jobs live in the ``jobs`` table; a worker
 *claims* one with an atomic ``UPDATE ... RETURNING`` that sets ``state='running'``, a fresh random
@@ -67,6 +67,7 @@ PERMANENT_ERROR_CODES = frozenset({
     "calibration_left_handed",
     "model_invalid",
     "source_missing",
+    "result_invalid",
 })
 
 #: States a job may be retried from (by a person, through the API).
@@ -209,7 +210,7 @@ def enqueue(
     """Add a queued job (in the caller's transaction) and return it.
 
     With an ``idempotency_key`` that already names a job, that job is returned unchanged (a client
-    retrying a request gets the same job, Q9). A concurrent insert with the same key is caught by the
+    retrying a request gets the same job, docs/reliability.md Q9). A concurrent insert with the same key is caught by the
     unique index inside a savepoint and resolved the same way.
     """
     if idempotency_key is not None:

@@ -40,15 +40,17 @@ from worker.pipeline.fit import reprojection as fit  # noqa: E402
 from worker.pipeline.fit import uncertainty  # noqa: E402
 from worker.pipeline.physics import release_angles  # noqa: E402
 from worker.pipeline.release import change_point as release  # noqa: E402
+from worker.pipeline.result.build import shot_document  # noqa: E402
 from worker.pipeline.types import (  # noqa: E402
     CalibrationInput,
     CalibrationReport,
     Flight,
     Observation,
     PipelineConfig,
+    ShotFit,
 )
 from worker.synth import clip as synth  # noqa: E402
-from worker.validation import truth_io, validate  # noqa: E402
+from worker.validation import gt_release, metrics, truth_io, validate  # noqa: E402
 
 CACHE = ROOT / "bench" / ".cache"
 METHODS = ("fixed-depth", "reprojection")
@@ -126,8 +128,8 @@ COVERAGE_KEYS = ("speed_mps", "elevation_deg", "azimuth_deg", "position_m")
 SIGMA_SETS = ("reported", "no_focal", "with_focal")
 
 
-def _sigmas(f: fit.ShotFit, report: CalibrationReport, fps: float) -> dict[str, Any]:
-    u = fit.shot_metrics(f, report.pose, [], fps)["uncertainty"]
+def _sigmas(f: ShotFit, report: CalibrationReport, fps: float) -> dict[str, Any]:
+    u = shot_document(f, report.pose, [], fps)["uncertainty"]
     return {k: u[k] for k in COVERAGE_KEYS}
 
 
@@ -230,8 +232,8 @@ def run_scene(scene_path: str, gt_fit: str = "free") -> dict[str, Any]:
     info, observations = track_clip(clip_dir / "clip.mp4", config_from_options({}))
     out["track_s"] = time.perf_counter() - t1
     ci, report = prepare_calibration(calib, (info.width, info.height))
-    gt_params = validate.GtReleaseParams(fit_model=gt_fit)
-    gt_shots = validate.find_gt_releases(truth_io.regrid(truth), gt_params)
+    gt_params = gt_release.GtReleaseParams(fit_model=gt_fit)
+    gt_shots = gt_release.find_gt_releases(truth_io.regrid(truth), gt_params)
     for method in METHODS:
         t2 = time.perf_counter()
         result = build_document(info, ci, report, observations, config_from_options({"method": method}))
@@ -290,8 +292,8 @@ def main() -> int:
 
     pooled: dict[str, dict[str, Any]] = {}
     for method in METHODS:
-        pooled[method] = validate.combine(r[method]["validation"] for r in results)["metrics"]
-    study = validate.STUDY_TABLE_1
+        pooled[method] = metrics.combine(r[method]["validation"] for r in results)["metrics"]
+    study = metrics.STUDY_TABLE_1
     print(f"\n## Section 5 metrics (mean ± SD (median)); truth release from the study's heuristic, "
           f"GT fit '{args.gt_fit}'\n")
     print("| metric | study (Table 1, N=67) | fixed-depth | reprojection |")

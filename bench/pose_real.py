@@ -38,7 +38,7 @@ from real import CLIPS, real_dir  # noqa: E402
 from worker.pipeline import analyze  # noqa: E402
 from worker.pipeline.body import blazepose as bp  # noqa: E402
 from worker.pipeline.body import pose  # noqa: E402
-from worker.pipeline.detect import detectors as detect  # noqa: E402
+from worker.pipeline.detect import classic  # noqa: E402
 from worker.pipeline.release import change_point as release  # noqa: E402
 from worker.pipeline.release import net as release_net  # noqa: E402
 from worker.pipeline.track import tracker as track  # noqa: E402
@@ -49,7 +49,7 @@ from worker.pipeline.video import decode as video  # noqa: E402
 def _observations(clip: Path, info: Any, config: PipelineConfig, diagnose: dict[str, Any] | None) -> list:
     if diagnose is None:
         return analyze.track_clip(clip, config, info=info)[1]
-    det = detect.ClassicBallDetector((info.width, info.height), detect.ClassicParams(**diagnose))
+    det = classic.ClassicBallDetector((info.width, info.height), classic.ClassicParams(**diagnose))
     return track.track_video(video.iter_frames(clip), det, config, frame_count=info.frame_count)
 
 

@@ -1,32 +1,32 @@
-"""The engine on real footage nobody rendered: the two phone clips in ``../shared/real``.
+"""The engine on real footage nobody rendered: every clip in ``../shared/real``, scored against our judgement.
 
-    .venv/bin/python bench/real.py [--real-dir DIR] [--overlays artifacts/real] [--json OUT.json]
-                                   [--diagnose]
+    .venv/bin/python bench/real.py [--real-dir DIR] [--only STEM ...] [--jobs 2] [--overlays artifacts/real]
+                                   [--json OUT.json] [--diagnose]
 
 The clips are never part of the repository (other people's footage, no licence): this script looks for
 them in ``--real-dir``, else ``$MONOSHOT_REAL_DIR``, else ``../shared/real`` next to the repository
 root, and when they are not there it prints that it skipped and why, and exits 0.
 
-For each clip with a calibration in ``bench/real_calibrations/<clip stem>.json`` (made by hand from
-what the frame shows, see docs/real-footage.md) it runs ``analyze.analyze_video`` exactly as
-``monoshot analyze`` does and prints what we can check without ground truth:
+For each clip (``*.mp4``/``*.mov`` at the top of that folder) it reads our judgement by eye,
+``bench/real_judgements/<clip stem>.json`` (shots, release frames, outcomes; how each was judged is in
+docs/real-judgements/<clip stem>.md), and our calibration, ``bench/real_calibrations/<clip stem>.json``
+(made by hand from what the frame shows), runs ``analyze`` exactly as ``monoshot analyze`` does
+(default options) and prints per clip: shots judged / found / false, each judged shot's release
+frame error, speed, elevation, azimuth with their 1-sigma, and where the flight crosses the rim plane
+(distance from the rim centre; a make must pass inside the ring's inner radius, 0.2286 m). A clip
+without a calibration cannot be measured (the engine needs one) and is listed as such; a clip without
+a judgement is run and its shots printed, unscored. The totals at the end are the real-footage goals:
+every judged shot found where the ball is visible in flight, no false shot, release within 1 frame.
 
-- the number of shots (each clip holds exactly one free throw);
-- release frame and time, speed, elevation, azimuth with their 1-sigma, fit RMS in pixels;
-- where the flight comes down through the rim plane and its distance from the rim centre (the indoor
-  shot is a make: the ball's centre must pass within the inner radius, 0.2286 m);
-- the plausibility window of a free throw (6.5-7.5 m/s, 45-58 deg);
-- the warnings.
+Matching: an engine shot belongs to the judged shot whose flight (release frame, or first flight
+frame, to the last flight frame) contains the engine's release frame, within 15 frames before it;
+an engine shot that belongs to none is false.
 
-``--diagnose`` adds a second, clearly labelled run per clip that is NOT the engine as shipped: the same
-stages with the classic detector's colour gate changed as ``CLIPS[...]["diagnose"]`` says (indoor:
-saturation floor 80 instead of 90; outdoor: purple-grey hues and a low floor for a backlit ball), to
-show what the later stages make of the flight when the detector sees the ball; where we judged the
-release frame by eye, the tracked ball (the track through the release, or starting within a second after it, up to
-where a parabola stops explaining it) is also re-fitted from that frame (``analyze.refit_shot``, the review page's "coach's
-correction" path), which separates the release finder's error from the fit's. ``--overlays DIR`` draws the tracked
-observations, the fitted trajectory (projected with ``calibration.project_points``) and the rim over
-frames of each clip and saves PNGs there (``artifacts/`` is gitignored).
+``--diagnose`` adds, for the two free-throw clips only, a clearly labelled run that is NOT the
+engine as shipped (the classic detector's colour gate changed, and the tracked ball re-fitted from
+the release we judged through ``analyze.refit_shot``): it separates the detector's, the release
+finder's and the fit's errors (docs/real-footage.md). ``--overlays DIR`` draws the observations, the
+fitted flight and the rim over frames of each clip (``artifacts/`` is gitignored).
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ import json
 import math
 import os
 import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -46,24 +48,24 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from worker.pipeline import analyze, physics  # noqa: E402
-from worker.pipeline.camera import calibration  # noqa: E402
-from worker.pipeline.detect import detectors as detect  # noqa: E402
+from worker.pipeline import camera as calibration  # noqa: E402
+from worker.pipeline.detect import classic  # noqa: E402
 from worker.pipeline.track import tracker as track  # noqa: E402
 from worker.pipeline.types import PhysicsParams, PipelineConfig  # noqa: E402
 from worker.pipeline.video import decode as video  # noqa: E402
 
 CALIB_DIR = ROOT / "bench" / "real_calibrations"
-#: clip file -> what we know about it without truth
-CLIPS: dict[str, dict[str, Any]] = {
-    # release_frame: the first free-flight frame judged by eye on the frames (docs/real-footage.md)
-    # diagnose: the classic detector's parameters of the --diagnose run (see docs/real-footage.md)
-    "freethrow-indoor-side-1080p60.mp4": {"shots": 1, "make": True, "release_frame": 4,
-                                          "diagnose": {"sat_min": 80}},
-    "freethrow-outdoor-side-480p30.mp4": {"shots": 1, "make": None, "release_frame": 97,
-                                          "diagnose": {"hue_ranges": ((0, 25), (110, 180)), "sat_min": 30,
-                                                       "val_min": 20}},
+JUDGE_DIR = ROOT / "bench" / "real_judgements"
+VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v")
+#: --diagnose: the classic detector's parameters of the diagnostic run (see docs/real-footage.md)
+DIAGNOSE: dict[str, dict[str, Any]] = {
+    "freethrow-indoor-side-1080p60.mp4": {"sat_min": 80},
+    "freethrow-outdoor-side-480p30.mp4": {"hue_ranges": ((0, 25), (110, 180)), "sat_min": 30, "val_min": 20},
 }
 RIM_INNER_RADIUS_M = 0.4572 / 2
+# an engine release this many frames before a judged flight's first frame still belongs to it
+MATCH_EARLY_FRAMES = 15
+# the plausibility window of a free throw (only checked on shots judged "free throw")
 SPEED_WINDOW_MPS = (6.5, 7.5)
 ELEVATION_WINDOW_DEG = (45.0, 58.0)
 
@@ -75,10 +77,20 @@ def real_dir(explicit: str | None = None) -> tuple[Path | None, str]:
         candidates.append(Path(os.environ["MONOSHOT_REAL_DIR"]))
     candidates.append(ROOT.parent / "shared" / "real")
     for c in candidates:
-        if c.is_dir() and any((c / name).is_file() for name in CLIPS):
+        if c.is_dir() and clips_in(c):
             return c, ""
     return None, ("no real clips: none of " + ", ".join(str(c) for c in candidates)
-                  + f" holds {' or '.join(CLIPS)} (they are never committed; see docs/real-footage.md)")
+                  + " holds a video (they are never committed; see docs/real-footage.md)")
+
+
+def clips_in(folder: Path) -> list[Path]:
+    """The shooting clips of a real-clip folder (its top level; rim-make-miss/ is another test set)."""
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES)
+
+
+def load_judgement(clip: Path) -> dict[str, Any] | None:
+    path = JUDGE_DIR / (clip.stem + ".json")
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def rim_pass(shot: dict[str, Any]) -> dict[str, Any] | None:
@@ -121,7 +133,7 @@ def analyze_diagnostic(clip: Path, calib: Path, overrides: dict[str, Any]) -> tu
     config = PipelineConfig()
     info = video.probe(clip)
     ci, report = analyze.prepare_calibration(str(calib), (info.width, info.height))
-    det = detect.ClassicBallDetector((info.width, info.height), detect.ClassicParams(**overrides))
+    det = classic.ClassicBallDetector((info.width, info.height), classic.ClassicParams(**overrides))
     obs = track.track_video(video.iter_frames(clip), det, config, frame_count=info.frame_count)
     return analyze.build_document(info, ci, report, obs, config), obs
 
@@ -283,66 +295,187 @@ def draw_overlays(clip: Path, doc: dict[str, Any], obs: list, calib: Path, out_d
     return written
 
 
+def match_shots(judged: list[dict[str, Any]], found: list[dict[str, Any]]) -> tuple[dict[int, int], list[int]]:
+    """Judged shot id -> index of the engine shot that belongs to it, and the false engine shots."""
+    taken: dict[int, int] = {}
+    false: list[int] = []
+    for k, s in enumerate(found):
+        frame = s["release_frame"]
+        best = None
+        for j in judged:
+            lo = j.get("release_frame") if j.get("release_frame") is not None else j.get("first_flight_frame")
+            hi = j.get("last_flight_frame")
+            if lo is None or hi is None or j["id"] in taken:
+                continue
+            if lo - MATCH_EARLY_FRAMES <= frame <= hi:
+                d = abs(frame - lo)
+                if best is None or d < best[0]:
+                    best = (d, j["id"])
+        if best is None:
+            false.append(k)
+        else:
+            taken[best[1]] = k
+    return taken, false
+
+
+def score_clip(clip: Path, calib: Path | None, judgement: dict[str, Any] | None) -> dict[str, Any]:
+    """Run the shipped engine on one clip and score it against the judgement (a worker process)."""
+    row: dict[str, Any] = {"clip": clip.name, "judged": None, "found": None, "false": None, "shots": [],
+                           "calibration": str(calib.name) if calib else None}
+    judged = list((judgement or {}).get("shots", []))
+    if judgement is not None:
+        row["judged"] = len(judged)
+        row["judged_visible"] = sum(1 for j in judged if j.get("ball_visible_in_flight", True))
+    if calib is None:
+        row["error"] = "no calibration (bench/real_calibrations/<stem>.json): the engine cannot measure it"
+        return row
+    t0 = time.perf_counter()
+    try:
+        doc, obs = analyze_shipped(clip, calib)
+    except Exception as exc:  # a real clip that breaks the engine is a finding, printed, not a crash
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        return row
+    row["seconds"] = round(time.perf_counter() - t0, 1)
+    summ = summarise(doc)
+    row["warnings"] = summ["warnings"]
+    row["n_observations"] = len(obs)
+    row["n_tracks"] = len({o.track_id for o in obs})
+    row["calibration_rms_px"] = summ["calibration_rms_px"]
+    found = summ["shots"]
+    row["found_total"] = len(found)
+    row["engine_shots"] = found
+    if judgement is None:
+        return row
+    taken, false = match_shots(judged, found)
+    row["found"] = len(taken)
+    row["false"] = len(false)
+    row["false_shots"] = [found[k] for k in false]
+    for j in judged:
+        k = taken.get(j["id"])
+        s = found[k] if k is not None else None
+        err = (s["release_frame"] - j["release_frame"]
+               if s is not None and j.get("release_frame") is not None else None)
+        row["shots"].append({"id": j["id"], "judged_release": j.get("release_frame"), "outcome": j.get("outcome"),
+                             "visible": j.get("ball_visible_in_flight", True), "shot_type": j.get("shot_type"),
+                             "found": s is not None, "release_error_frames": err, "engine": s})
+    return row
+
+
+def _fmt_row(r: dict[str, Any]) -> list[str]:
+    head = (f"{r['clip']}: judged {r['judged'] if r['judged'] is not None else '-'}, "
+            f"found {r['found'] if r['found'] is not None else r.get('found_total', '-')}, "
+            f"false {r['false'] if r['false'] is not None else '-'}")
+    if r.get("error"):
+        return [head + f"  [{r['error']}]"]
+    lines = [head + f"  ({r['n_observations']} observations in {r['n_tracks']} tracks, "
+             f"calibration {r['calibration_rms_px']:.2f} px, {r['seconds']} s)"]
+    for sh in r["shots"]:
+        s = sh["engine"]
+        if s is None:
+            lines.append(f"  shot {sh['id']} (release {sh['judged_release']}, {sh['outcome']}"
+                         f"{'' if sh['visible'] else ', ball not visible in flight'}): NOT FOUND")
+            continue
+        rim = s["rim"]
+        rim_txt = ("rim plane not crossed" if rim is None else
+                   f"rim {rim['distance_m']:.3f} m {'inside' if rim['inside'] else 'OUTSIDE'}")
+        err = sh["release_error_frames"]
+        sig = s["sigma"]
+        lines.append(f"  shot {sh['id']} ({sh['outcome']}): release {s['release_frame']} vs {sh['judged_release']} "
+                     f"({'-' if err is None else f'{err:+d}'} fr), {s['speed_mps']:.2f}±{sig['speed_mps'] or 0:.2f} m/s, "
+                     f"{s['elevation_deg']:.1f}±{sig['elevation_deg'] or 0:.1f} deg, "
+                     f"az {s['azimuth_deg']:.1f} deg, fit {s['rmse_px']:.2f} px, {rim_txt}")
+    for s in r.get("false_shots", []):
+        lines.append(f"  FALSE shot: release {s['release_frame']}, {s['speed_mps']:.2f} m/s, "
+                     f"{s['elevation_deg']:.1f} deg (obs {s['first_obs_frame']}-{s['last_obs_frame']})")
+    if r["judged"] is None:
+        for s in r["engine_shots"]:
+            lines.append(f"  (unjudged) release {s['release_frame']}, {s['speed_mps']:.2f} m/s, "
+                         f"{s['elevation_deg']:.1f} deg")
+    return lines
+
+
+def totals(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    shots = [sh for r in rows for sh in r["shots"]]
+    visible = [sh for sh in shots if sh["visible"]]
+    timed = [sh for sh in shots if sh["release_error_frames"] is not None]
+    makes = [sh for sh in shots if sh["found"] and sh["outcome"] == "make" and sh["engine"]["rim"] is not None]
+    return {
+        "clips": len(rows), "clips_measured": sum(1 for r in rows if not r.get("error")),
+        "judged": len(shots), "judged_visible": len(visible),
+        "found": sum(1 for sh in shots if sh["found"]), "found_visible": sum(1 for sh in visible if sh["found"]),
+        "false": sum(r["false"] or 0 for r in rows),
+        "release_within_1": sum(1 for sh in timed if abs(sh["release_error_frames"]) <= 1), "release_timed": len(timed),
+        "median_abs_release_error": (float(np.median([abs(sh["release_error_frames"]) for sh in timed]))
+                                     if timed else None),
+        "makes_inside": sum(1 for sh in makes if sh["engine"]["rim"]["inside"]), "makes_crossing": len(makes),
+    }
+
+
+def run_diagnose(clip: Path, calib: Path, judgement: dict[str, Any] | None, overlays: str | None) -> None:
+    """The --diagnose run of one free-throw clip (NOT the engine as shipped)."""
+    doc, obs = analyze_diagnostic(clip, calib, DIAGNOSE[clip.name])
+    summ = summarise(doc)
+    print(f"{clip.name} [diagnose]: {summ['n_shots']} shot(s)")
+    for s in summ["shots"]:
+        print(_fmt_shot(s))
+    judged = (judgement or {}).get("shots", [{}])[0].get("release_frame")
+    base = _track_as_shot(obs, judged, clip)
+    if judged is not None and base is not None:
+        info = video.probe(clip)
+        fixed = analyze.refit_shot(base, str(calib), doc["options"], release_frame=judged,
+                                   video_size=(info.width, info.height))
+        fsumm = summarise(dict(doc, shots=[fixed]))
+        print(f"  re-fitted with the release at frame {judged} (judged by eye):")
+        print(_fmt_shot(fsumm["shots"][0]))
+        print(f"  prediction check: {predicted_vs_later_track(fixed, obs, calib, clip)}")
+    if overlays:
+        for p in draw_overlays(clip, doc, obs, calib, Path(overlays), "diagnose"):
+            print(f"  overlay: {p}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--real-dir", help="folder with the real clips (default: ../shared/real)")
+    ap.add_argument("--only", nargs="*", help="clip stems (or parts of them) to run")
+    ap.add_argument("--jobs", type=int, default=2, help="clips analysed in parallel (processes)")
     ap.add_argument("--overlays", help="write overlay PNGs into this folder (e.g. artifacts/real)")
-    ap.add_argument("--json", help="write the per-clip summaries here")
+    ap.add_argument("--json", help="write the per-clip rows and the totals here")
     ap.add_argument("--diagnose", action="store_true",
-                    help="also run with each clip's detector overrides (diagnostic only, not the engine)")
+                    help="also the diagnostic runs of the two free-throw clips (not the engine as shipped)")
     args = ap.parse_args(argv)
     where, why = real_dir(args.real_dir)
     if where is None:
         print(f"bench/real.py: skipped: {why}")
         return 0
-    out: dict[str, Any] = {}
-    for name, known in CLIPS.items():
-        clip = where / name
-        calib = CALIB_DIR / (Path(name).stem + ".json")
-        if not clip.is_file() or not calib.is_file():
-            print(f"{name}: skipped ({'no clip' if not clip.is_file() else 'no calibration ' + str(calib)})")
-            continue
-        tags = ["engine"] + (["diagnose"] if args.diagnose else [])
-        for tag in tags:
-            doc, obs = (analyze_shipped(clip, calib) if tag == "engine"
-                        else analyze_diagnostic(clip, calib, known["diagnose"]))
-            summ = summarise(doc)
-            summ["expected"] = known
-            out[f"{name}:{tag}"] = summ
-            print(f"{name} [{tag}]: {summ['n_shots']} shot(s) (expected {known['shots']}); calibration "
-                  f"{summ['calibration_rms_px']:.2f} px, fx {summ['fx']:.0f}, camera "
-                  f"{np.round(summ['camera_position_m'], 2).tolist()} m; {len(obs)} observations in "
-                  f"{len({o.track_id for o in obs})} tracks")
-            for s in summ["shots"]:
-                print(_fmt_shot(s))
-            if doc["shots"]:
-                summ["prediction_check"] = predicted_vs_later_track(doc["shots"][0], obs, calib, clip)
-                print(f"  prediction check: {summ['prediction_check']}")
-            # the tracked ball itself (not the splitter's flights, which may cut or duplicate it)
-            base = _track_as_shot(obs, known.get("release_frame"), clip)
-            if tag != "engine" and known.get("release_frame") is not None and base is not None:
-                info = video.probe(clip)
-                fixed = analyze.refit_shot(base, str(calib), doc["options"],
-                                           release_frame=known["release_frame"],
-                                           video_size=(info.width, info.height))
-                fdoc = dict(doc, shots=[fixed])
-                fsumm = summarise(fdoc)
-                fsumm["prediction_check"] = predicted_vs_later_track(fixed, obs, calib, clip)
-                out[f"{name}:{tag}+release{known['release_frame']}"] = fsumm
-                print(f"  re-fitted with the release at frame {known['release_frame']} (judged by eye):")
-                print(_fmt_shot(fsumm["shots"][0]))
-                print(f"  prediction check: {fsumm['prediction_check']}")
-                if args.overlays:
-                    for p in draw_overlays(clip, fdoc, obs, calib, Path(args.overlays),
-                                           f"{tag}-release{known['release_frame']}"):
-                        print(f"  overlay: {p}")
-            for w in summ["warnings"]:
-                print(f"  warning: {w}")
-            if args.overlays:
-                for p in draw_overlays(clip, doc, obs, calib, Path(args.overlays), tag):
-                    print(f"  overlay: {p}")
+    clips = [c for c in clips_in(where) if not args.only or any(o in c.stem for o in args.only)]
+    jobs = []
+    for clip in clips:
+        calib = CALIB_DIR / (clip.stem + ".json")
+        jobs.append((clip, calib if calib.is_file() else None, load_judgement(clip)))
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        rows = list(pool.map(score_clip, *zip(*jobs, strict=True)))
+    print(f"# monoshot on {len(rows)} real clips ({where}), default options, {time.perf_counter() - t0:.0f} s wall\n")
+    for r in rows:
+        for line in _fmt_row(r):
+            print(line)
+    tot = totals(rows)
+    print("\n| clips measured | judged shots (ball visible) | found (of visible) | false | release within 1 frame "
+          "| median abs release error | makes crossing inside the ring |")
+    print("|---|---|---|---|---|---|---|")
+    med = tot["median_abs_release_error"]
+    print(f"| {tot['clips_measured']}/{tot['clips']} | {tot['judged']} ({tot['judged_visible']}) | {tot['found']} "
+          f"({tot['found_visible']}) | {tot['false']} | {tot['release_within_1']}/{tot['release_timed']} | "
+          f"{'-' if med is None else f'{med:.1f} fr'} | {tot['makes_inside']}/{tot['makes_crossing']} |")
+    for clip, calib, judgement in jobs:
+        if args.diagnose and clip.name in DIAGNOSE and calib is not None:
+            run_diagnose(clip, calib, judgement, args.overlays)
+        if args.overlays and calib is not None:
+            doc, obs = analyze_shipped(clip, calib)
+            for p in draw_overlays(clip, doc, obs, calib, Path(args.overlays), "engine"):
+                print(f"  overlay: {p}")
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+        Path(args.json).write_text(json.dumps({"rows": rows, "totals": tot}, indent=1, default=float))
     return 0
 
 

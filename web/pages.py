@@ -197,7 +197,7 @@ def _shot_doc(request: Request, job: Job, row: Shot) -> dict[str, Any] | None:
 
 
 def _calib_modules() -> Any:
-    from worker.pipeline.camera import calibration as calib
+    from worker.pipeline import camera as calib
 
     return calib
 
@@ -562,6 +562,7 @@ class GyroflowRequest(BaseModel):
 @ui_api.post("/lens/gyroflow")
 def gyroflow(body: GyroflowRequest) -> JSONResponse:
     """Convert a Gyroflow lens profile to the engine's intrinsics, scaled to the video size."""
+    from worker.pipeline.camera.focal import GYROFLOW_FOCAL_SIGMA_REL
     from worker.pipeline.errors import PipelineError
 
     calib = _calib_modules()
@@ -572,23 +573,25 @@ def gyroflow(body: GyroflowRequest) -> JSONResponse:
         return _problem(422, str(exc))
     return JSONResponse({"model": intr.model, "fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
                          "dist": list(intr.dist), "image_size": list(intr.image_size),
-                         "fx_sigma_rel": calib.GYROFLOW_FOCAL_SIGMA_REL, "fx_source": "gyroflow",
+                         "fx_sigma_rel": GYROFLOW_FOCAL_SIGMA_REL, "fx_source": "gyroflow",
                          "name": str(body.profile.get("name") or body.profile.get("camera_brand") or "")})
 
 
 def _shot_view(request: Request, job: Job, row: Shot, doc: Mapping[str, Any], report: Any, ci: Any,
                fx: float) -> dict[str, Any]:
-    """Everything the review page draws for one shot version."""
-    traj = doc.get("trajectory") or []
-    world = np.array([p["position_m"] for p in traj], dtype=float).reshape(-1, 3)
+    """Everything the review page draws for one shot version (its figures from the engine's one reader)."""
+    from worker.pipeline.result import read as result_read
+
+    n = result_read.shot_numbers(doc, row.index)
+    flight = result_read.trajectory(doc, row.index)
+    world = flight.position_m
     uv = project_world(report, ci.handedness, world)
-    traj_uv = [{"frame": p.get("frame"), "uv": q} for p, q in zip(traj, uv, strict=True)]
-    rel = dict(doc.get("release") or {})
+    traj_uv = [{"frame": f, "uv": q} for f, q in zip(flight.frames, uv, strict=True)]
     obs = list(doc.get("observations") or [])
-    rel_frame = rel.get("frame")
+    rel_frame = n.release_frame
     marker = None
-    if rel.get("position_m") is not None:
-        pos = np.asarray(rel["position_m"], dtype=float).reshape(1, 3)
+    if n.release_position_m is not None:
+        pos = np.asarray(n.release_position_m, dtype=float).reshape(1, 3)
         ruv = project_world(report, ci.handedness, pos)[0]
         depth = float(report.pose.to_camera(_calib_modules().from_user_frame(pos, ci.handedness))[0, 2])
         radius = fx * _BALL_RADIUS_M / depth if depth > 0 else None
@@ -603,16 +606,14 @@ def _shot_view(request: Request, job: Job, row: Shot, doc: Mapping[str, Any], re
         "shot_id": row.id, "version": row.version, "parent_id": row.parent_id, "index": row.index,
         "created_at": _iso(row.created_at), "excluded": row.excluded,
         "numbers": {
-            "release_frame": rel_frame, "release_time_s": rel.get("time_s"),
-            "release_position_m": rel.get("position_m"),
-            "release_height_m": (rel.get("position_m") or [None, None])[1],
-            "speed_mps": doc.get("speed_mps"), "elevation_deg": doc.get("elevation_deg"),
-            "azimuth_deg": doc.get("azimuth_deg"),
-            "entry_angle_deg": doc.get("entry_angle_deg", (doc.get("rim") or {}).get("entry_angle_deg")),
-            "apex_height_m": doc.get("apex_height_m"),
+            "release_frame": rel_frame, "release_time_s": n.release_time_s,
+            "release_position_m": None if n.release_position_m is None else list(n.release_position_m),
+            "release_height_m": n.release_height_m,
+            "speed_mps": n.speed_mps, "elevation_deg": n.elevation_deg, "azimuth_deg": n.azimuth_deg,
+            "entry_angle_deg": n.entry_angle_deg, "apex_height_m": n.apex_height_m,
             "uncertainty": doc.get("uncertainty") or {},
-            "fit": doc.get("fit") or {}, "release_confidence": rel.get("confidence"),
-            "release_method": rel.get("method"),
+            "fit": doc.get("fit") or {}, "release_confidence": n.release_confidence,
+            "release_method": n.release_method,
         },
         "observations": obs,
         # The shooting wrist when pose ran: [{frame, u, v, conf}] (absent from results without pose).
@@ -687,7 +688,7 @@ def refit(request: Request, session: SessionDep, job_id: str, index: int, body: 
     ``version`` + 1 and ``parent_id`` set.
     """
     from worker.pipeline.errors import PipelineError
-    from worker.results import ResultFormatError, shot_rows
+    from worker.results import RESULT_SCHEMA, ResultFormatError, shot_rows
 
     try:
         from worker.pipeline.analyze import refit_shot
@@ -720,7 +721,7 @@ def refit(request: Request, session: SessionDep, job_id: str, index: int, body: 
                          release_frame=release_frame, excluded_frames=body.excluded_frames,
                          video_size=(video.width, video.height))
         new["index"] = index
-        row_dict = shot_rows({"schema": "monoshot.result/1", "shots": [new]}, job_id=job.id,
+        row_dict = shot_rows({"schema": RESULT_SCHEMA, "shots": [new]}, job_id=job.id,
                              video_id=job.video_id, calibration_id=job.calibration_id)[0]
     except PipelineError as exc:
         return _problem(422, str(exc))

@@ -6,8 +6,8 @@ One :class:`Worker` process runs ``concurrency`` *slots*. Each slot is a thread 
 - it forwards the child's progress to the database with a heartbeat every ``heartbeat_seconds``
   that also extends the lease (a compare-and-set on the lease token: a refused heartbeat means the
   job is no longer ours, so the child is killed and nothing is written);
-- it kills the child at ``job_time_limit_s`` (a hung decoder fails that job, not the worker, Q8);
-- a child that dies by a signal (segfault, OOM kill) fails that attempt with the signal recorded (Q7);
+- it kills the child at ``job_time_limit_s`` (a hung decoder fails that job, not the worker; docs/reliability.md, Q8);
+- a child that dies by a signal (segfault, OOM kill) fails that attempt with the signal recorded (docs/reliability.md, Q7);
 - a cancel requested through the API is seen at the next heartbeat: the child is killed and the job
   marked cancelled.
 
@@ -23,7 +23,7 @@ Signals (main thread): SIGTERM or SIGINT stops claiming; running jobs get
 again, the attempt not counted against max_attempts); the process exits 0. A second signal cuts the
 grace short.
 
-Every worker reaps expired leases at start and every ``lease_seconds / 2`` (Q2, Q11), so a job whose
+Every worker reaps expired leases at start and every ``lease_seconds / 2`` (docs/reliability.md, Q2 and Q11), so a job whose
 worker died is re-queued by whichever worker is alive.
 """
 
@@ -52,10 +52,10 @@ from app.config import Settings
 from app.db import make_engine
 from app.models import AttemptOutcome, Calibration, Video
 from worker.pipeline.errors import PipelineError
+from worker.pipeline.result.schema import SCHEMA as RESULT_SCHEMA
 
 log = logging.getLogger(__name__)
 
-RESULT_SCHEMA = "monoshot.result/1"
 # Modules the fork server imports once so each engine child starts warm.
 _PRELOAD = ["worker.runner", "numpy", "cv2", "scipy.optimize", "worker.pipeline.analyze"]
 # Child -> worker messages are throttled so a per-frame progress callback cannot flood the pipe.
@@ -387,7 +387,7 @@ class Worker:
                 job = queue.claim(self.engine, worker_id=slot_id, lease_seconds=self.settings.lease_seconds)
                 db_backoff = 0.0
             except SQLAlchemyError as exc:
-                # The database is unreachable or broken: retry with capped back-off (Q12), never die.
+                # The database is unreachable or broken: retry with capped back-off (docs/reliability.md, Q12), never die.
                 db_backoff = min(30.0, max(0.5, db_backoff * 2))
                 log.error("worker %s: claim failed (%s), retrying in %.1f s", slot_id,
                           _db_error(exc), db_backoff)

@@ -42,7 +42,7 @@ async def upload_video(request: Request, settings: SettingsDep) -> Response:
 
     201 with the new video, or 200 with the existing one when the same bytes (SHA-256) were stored before.
     """
-    # The declared size is judged before a single body byte is read (OWASP; RELIABILITY U1).
+    # The declared size is judged before a single body byte is read (OWASP; docs/reliability.md, U1).
     if storage.content_length_exceeds(request.headers.get("content-length"), settings):
         err = storage.too_large_error(settings)
         return problem(413, err.detail, slug=err.slug, headers={"Connection": "close"}, **err.extra)

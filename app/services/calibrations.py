@@ -19,13 +19,10 @@ from app import storage
 from app.db import write_transaction
 from app.errors import NotFound, Unprocessable
 from app.models import Calibration, Video, new_id
-from worker.pipeline.camera.calibration import (
-    from_user_frame,
-    load_calibration,
-    project_points,
-    report_to_dict,
-    solve_calibration,
-)
+from worker.pipeline.camera.calibration_file import load_calibration
+from worker.pipeline.camera.frames import from_user_frame
+from worker.pipeline.camera.projection import project_points
+from worker.pipeline.camera.solve import report_to_dict, solve_calibration
 from worker.pipeline.errors import CalibrationError
 
 log = logging.getLogger(__name__)
@@ -36,7 +33,7 @@ SERVICE_KEYS = ("name", "video_id")
 
 def _refuse_file_references(doc: Mapping[str, Any]) -> None:
     # The engine's loader follows file references (a Gyroflow profile path) relative to a calibration
-    # FILE. Over HTTP that would let a client make the server open any path (RELIABILITY S3), so only
+    # FILE. Over HTTP that would let a client make the server open any path (docs/reliability.md, S3), so only
     # inline data and named presets are accepted here.
     for key in ("intrinsics", "lens_profile"):
         value = doc.get(key)

@@ -1,4 +1,4 @@
-"""Job, batch and shot use cases. Every job state change goes through ``app.queue`` (house rule 4)."""
+"""Job, batch and shot use cases. Every job state change goes through ``app.queue`` (docs/architecture.md, rule 4)."""
 
 from __future__ import annotations
 
@@ -94,7 +94,7 @@ def _service_model(option: str, value: str, settings: Settings, *, where: str, e
 
 def submit_job(session: Session, *, video_id: str, calibration_id: str, options: Mapping[str, Any],
                settings: Settings, idempotency_key: str | None = None) -> Job:
-    """Queue one job. The same Idempotency-Key returns the same job, unchanged (Q9).
+    """Queue one job. The same Idempotency-Key returns the same job, unchanged (docs/reliability.md, Q9).
 
     Raises:
         Unprocessable: unknown video/calibration, a bad key, an option the engine refuses (unknown,

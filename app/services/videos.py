@@ -1,6 +1,6 @@
 """Video use cases: upload (stream, identify, probe, dedupe, store), list, tags, frames, delete.
 
-The API process only *probes* a container and decodes *single* frames for review (house rule 3);
+The API process only *probes* a container and decodes *single* frames for review (docs/architecture.md, rule 3);
 whole videos are decoded by the worker's child process.
 """
 
@@ -288,7 +288,7 @@ def frame_jpeg(session: Session, *, video_id: str, index: int, settings: Setting
 
 def cleanup_storage(*, settings: Settings, session_factory: sessionmaker[Session],
                     now: float | None = None, orphan_min_age_s: float = ORPHAN_MIN_AGE_S) -> int:
-    """Remove stale partial uploads and stored files that no row references (U8). Returns the count."""
+    """Remove stale partial uploads and stored files that no row references (docs/reliability.md, U8). Returns the count."""
     now = time.time() if now is None else now
     removed = storage.remove_stale_tmp(settings, now=now)
     if not settings.videos_dir.is_dir():

@@ -21,7 +21,7 @@ OUTDOOR = "freethrow-outdoor-side-480p30.mp4"
 CLIPS = [INDOOR, OUTDOOR]
 #: first free-flight frame judged on the frames (fingertips on the ball in the frame before, clear of
 #: it in this one), and the tolerance: 2 frames at 60 fps, 1 at 30 fps (33 ms, what a change-point
-#: release should meet, PHYSICS.md)
+#: release should meet, docs/physics.md, P13)
 RELEASE_BY_EYE = {INDOOR: (4, 2), OUTDOOR: (97, 1)}
 
 SKIP_WITHOUT_CLIPS = pytest.mark.skipif(

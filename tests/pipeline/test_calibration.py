@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.pipeline.camera import calibration as C
+from worker.pipeline import camera as C
 from worker.pipeline.camera import lens_presets
 from worker.pipeline.errors import CalibrationError, HandednessError
 from worker.pipeline.types import CameraPose, Intrinsics
@@ -82,7 +82,7 @@ def test_known_camera_recovered_from_ten_spread_points(seed: int) -> None:
     assert np.all((uv > 0) & (uv < [1920, 1080])), "test geometry must keep points inside the image"
     report = C.solve_calibration(C.load_calibration(calib_doc(LAB_POINTS, uv)))
     pos_err = np.linalg.norm(report.camera_position_m - LAB_CAMERA.position_m)
-    # PHYSICS.md: 10+ well-spread non-coplanar points at 1-3 px give 1-3.5 cm and 0.04-0.23 deg.
+    # docs/physics.md, P10: 10+ well-spread non-coplanar points at 1-3 px give 1-3.5 cm and 0.04-0.23 deg.
     assert pos_err < 0.04, pos_err
     assert rotation_error_deg(report.pose, LAB_CAMERA) < 0.2
     # 2-D noise of 1 px per axis: per-point error about sqrt(2 (1 - 6/20)) = 1.18 px RMS.
@@ -119,7 +119,7 @@ def test_four_floor_points_solve_with_warnings() -> None:
     uv = clicks(cam, floor, 0.5, np.random.default_rng(5))
     report = C.solve_calibration(C.load_calibration(calib_doc(floor, uv)))
     assert np.linalg.norm(report.camera_position_m - cam.position_m) < 0.15
-    # PHYSICS.md: only 4 floor points give 0.1 to 0.45 deg of rotation error at 1-3 px.
+    # docs/physics.md, P10: only 4 floor points give 0.1 to 0.45 deg of rotation error at 1-3 px.
     assert rotation_error_deg(report.pose, cam) < 0.6
     text = " ".join(report.warnings)
     assert "only 4 calibration points" in text

@@ -25,13 +25,10 @@ from tests.pipeline.onnx_build import (
     build_wrong_input,
     build_wrong_layout,
 )
-from worker.pipeline.detect.detectors import (
-    ClassicBallDetector,
-    OnnxBallDetector,
-    fit_circle_robust,
-    letterbox,
-    make_detector,
-)
+from worker.pipeline.detect.circle import fit_circle_robust
+from worker.pipeline.detect.classic import ClassicBallDetector
+from worker.pipeline.detect.detectors import make_detector
+from worker.pipeline.detect.onnx_detector import OnnxBallDetector, letterbox
 from worker.pipeline.errors import ModelError
 from worker.pipeline.types import PipelineConfig
 

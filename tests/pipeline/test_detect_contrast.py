@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from tests.pipeline.detect_helpers import BALL_BGR, draw_ball, encode_clip, read_clip, shot_states
-from worker.pipeline.detect.detectors import ClassicBallDetector, ClassicParams
+from worker.pipeline.detect.classic import ClassicBallDetector, ClassicParams
 from worker.pipeline.track.tracker import track_video
 from worker.pipeline.types import PipelineConfig
 

@@ -1,4 +1,4 @@
-"""fit.py: camera model, closed-form start, reprojection fit, the study's fixed-depth fit, outputs.
+"""worker.pipeline.fit: camera model, closed-form start, reprojection fit, the study's fixed-depth fit, outputs.
 
 The observations come from tests/pipeline/fit_helpers.py: a truth flight with drag, buoyancy and a
 constant-spin Magnus force (not the engine's lift model), imaged by fitting circles to the projected
@@ -17,9 +17,21 @@ import pytest
 
 from tests.pipeline import fit_helpers as fh
 from worker.pipeline import physics
+from worker.pipeline.fit import closed_form, fixed_depth, image_model
 from worker.pipeline.fit import reprojection as fit
+from worker.pipeline.fit.flight import flight_state
+from worker.pipeline.fit.observations import FitError
 from worker.pipeline.release.change_point import find_release
-from worker.pipeline.types import CameraPose, Flight, Intrinsics, Observation, PipelineConfig, Release
+from worker.pipeline.result.build import shot_document
+from worker.pipeline.types import (
+    CameraPose,
+    Flight,
+    Intrinsics,
+    Observation,
+    PipelineConfig,
+    Release,
+    ShotFit,
+)
 
 CONFIG = PipelineConfig()
 
@@ -28,7 +40,7 @@ def _errors(shot: fh.Shot, f, at_true_release: bool = True) -> dict[str, float]:
     """Errors of the fitted state; by default at the TRUE release time (the study's aligned comparison,
     which separates the 3D fit from the release-time error), else as reported (at the fit's own t0)."""
     if at_true_release:
-        p, v = fit.flight_state(f, shot.t_release)
+        p, v = flight_state(f, shot.t_release)
         p_true, v_true = shot.p0, shot.v0
     else:
         p, v = f.p0_m, f.v0_mps
@@ -45,8 +57,8 @@ def test_distort_normalised_matches_opencv(dist: tuple[float, ...]) -> None:
     rng = np.random.default_rng(0)
     xy = rng.uniform(-0.8, 0.8, (200, 2))
     ref, _ = cv2.projectPoints(np.c_[xy, np.ones(200)], np.zeros(3), np.zeros(3), intr.K, intr.dist_array)
-    assert np.max(np.abs(fit.distort_normalised(intr, xy) - ref.reshape(-1, 2))) < 1e-9
-    back = fit.undistort_pixels(intr, ref.reshape(-1, 2))
+    assert np.max(np.abs(image_model.distort_normalised(intr, xy) - ref.reshape(-1, 2))) < 1e-9
+    back = image_model.undistort_pixels(intr, ref.reshape(-1, 2))
     assert np.max(np.abs(back - xy)) < 1e-7
 
 
@@ -55,7 +67,7 @@ def test_distort_normalised_matches_opencv_fisheye() -> None:
     xy = np.random.default_rng(1).uniform(-1.2, 1.2, (200, 2))
     ref, _ = cv2.fisheye.projectPoints(np.c_[xy, np.ones(200)].reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
                                        intr.K, intr.dist_array)
-    assert np.max(np.abs(fit.distort_normalised(intr, xy) - ref.reshape(-1, 2))) < 1e-9
+    assert np.max(np.abs(image_model.distort_normalised(intr, xy) - ref.reshape(-1, 2))) < 1e-9
 
 
 def test_sphere_silhouette_model_matches_a_circle_fitted_to_the_outline() -> None:
@@ -71,8 +83,8 @@ def test_sphere_silhouette_model_matches_a_circle_fitted_to_the_outline() -> Non
             rays.append(C + 2.5 * (pose.R.T @ d) / np.linalg.norm(d))
     pts = np.array(rays)
     uv_ref, r_ref = fh.image_ball(pose, pts, 0.12)
-    uv, r = fit.ball_image(pose, pts, 0.12, silhouette=True)
-    uv_naive, r_naive = fit.ball_image(pose, pts, 0.12, silhouette=False)
+    uv, r = image_model.ball_image(pose, pts, 0.12, silhouette=True)
+    uv_naive, r_naive = image_model.ball_image(pose, pts, 0.12, silhouette=False)
     err = np.linalg.norm(uv - uv_ref, axis=1)
     err_naive = np.linalg.norm(uv_naive - uv_ref, axis=1)
     assert err.max() < 0.05
@@ -88,7 +100,7 @@ def test_closed_form_start_is_close(geom: fh.Geometry) -> None:
     t = np.array([o.time_s for o in obs])
     uv = np.array([[o.u, o.v] for o in obs])
     r = np.array([o.radius_px for o in obs])
-    p0, v0 = fit.closed_form_start(geom.pose, t, uv, r, shot.t_release, shot.params)
+    p0, v0 = closed_form.closed_form_start(geom.pose, t, uv, r, shot.t_release, shot.params)
     assert np.linalg.norm(p0 - shot.p0) < 0.15
     assert np.linalg.norm(v0 - shot.v0) < 0.5
 
@@ -177,12 +189,12 @@ def test_too_few_points_is_a_fit_error() -> None:
     geom = fh.lab_geometry()
     shot = fh.make_shot(geom, np.random.default_rng(0), noise_px=1.0)
     obs = shot.flight.observations[shot.first_flight_index:shot.first_flight_index + 3]
-    with pytest.raises(fit.FitError):
+    with pytest.raises(FitError):
         fit.fit_reprojection(Flight(obs), Release(obs[0].frame, obs[0].time_s, 1.0, "truth", 0),
                              geom.pose, CONFIG)
 
 
-def _statistical(f: fit.ShotFit) -> fit.ShotFit:
+def _statistical(f: ShotFit) -> ShotFit:
     """The fit with only the noise's part of its covariance (the radius-bias consider term removed)."""
     return replace(f, covariance=f.covariance - f.extra["covariance_radius_bias"])
 
@@ -194,7 +206,7 @@ def test_uncertainty_shrinks_with_noise_and_matches_the_scatter() -> None:
     for noise in (0.5, 2.0):
         shot = fh.make_shot(geom, np.random.default_rng(1), noise_px=noise, noise_r_px=0.3 * noise)
         f = _statistical(fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG))
-        m = fit.shot_metrics(f, geom.pose, [o.frame for o in shot.flight.observations], geom.fps)
+        m = shot_document(f, geom.pose, [o.frame for o in shot.flight.observations], geom.fps)
         sig_by_noise[noise] = m["uncertainty"]
     for key in ("speed_mps", "elevation_deg", "azimuth_deg"):
         assert sig_by_noise[0.5][key] < 0.5 * sig_by_noise[2.0][key]
@@ -205,7 +217,7 @@ def test_uncertainty_shrinks_with_noise_and_matches_the_scatter() -> None:
         f = _statistical(fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG))
         s, e, a = physics.release_angles(f.v0_mps)
         speeds.append(s), elevs.append(e), azims.append(a)
-        m = fit.shot_metrics(f, geom.pose, [o.frame for o in shot.flight.observations], geom.fps)
+        m = shot_document(f, geom.pose, [o.frame for o in shot.flight.observations], geom.fps)
         sig.append([m["uncertainty"]["speed_mps"], m["uncertainty"]["elevation_deg"], m["uncertainty"]["azimuth_deg"]])
     ratio = np.array([np.std(speeds, ddof=1), np.std(elevs, ddof=1), np.std(azims, ddof=1)]) / np.mean(sig, axis=0)
     print("observed scatter / predicted 1-sigma (speed, elevation, azimuth):", np.round(ratio, 2))
@@ -254,7 +266,7 @@ def test_rolling_shutter_is_modelled_when_the_readout_is_known() -> None:
 def test_fixed_depth_shows_the_study_errors_when_depth_is_not_3m(name: str) -> None:
     geom = GEOMS[name]
     shot = fh.make_shot(geom, np.random.default_rng(2), noise_px=1.0)
-    fd = fit.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, CONFIG)
+    fd = fixed_depth.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, CONFIG)
     rp = fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG)
     e_fd, e_rp = _errors(shot, fd), _errors(shot, rp)
     print(name, "fixed-depth", {k: round(v, 3) for k, v in e_fd.items()}, "reprojection",
@@ -264,7 +276,7 @@ def test_fixed_depth_shows_the_study_errors_when_depth_is_not_3m(name: str) -> N
     # the fixed-depth method is the study's: every 3D point at depth 3 m from the camera
     assert fd.extra["depth_m"] == 3.0
     # ...and its depth from size at release is much closer
-    fd_size = fit.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, PipelineConfig(fixed_depth_m=None))
+    fd_size = fixed_depth.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, PipelineConfig(fixed_depth_m=None))
     assert abs(_errors(shot, fd_size)["speed"]) < abs(e_fd["speed"])
 
 
@@ -272,7 +284,7 @@ def test_fixed_depth_is_close_when_the_ball_is_at_3m_in_a_fronto_parallel_flight
     """Sanity: the study's method is not broken, it is only wrong when its assumption is."""
     geom = fh.lab_geometry(3.0)
     shot = fh.make_shot(geom, np.random.default_rng(4), noise_px=0.2)
-    fd = fit.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, CONFIG)
+    fd = fixed_depth.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, CONFIG)
     e = _errors(shot, fd)
     assert abs(e["speed"]) < 0.4 and e["pos"] < 0.15
 
@@ -296,14 +308,14 @@ def test_end_to_end_release_then_fit_within_goals() -> None:
     assert np.median(times) < 0.05
 
 
-def test_shot_metrics_document() -> None:
+def test_shot_document() -> None:
     geom = fh.court_geometry()
     shot = fh.make_shot(geom, np.random.default_rng(9), noise_px=1.0)
     rel = shot.true_release
     f = fit.fit_reprojection(shot.flight, rel, geom.pose, CONFIG)
     frames = [o.frame for o in shot.flight.observations]
     rim = np.array([4.19, 3.05, 0.0])
-    m = fit.shot_metrics(f, geom.pose, frames, geom.fps, rim=rim, release=rel)
+    m = shot_document(f, geom.pose, frames, geom.fps, rim=rim, release=rel)
     for key in ("release", "speed_mps", "elevation_deg", "azimuth_deg", "uncertainty", "apex_height_m",
                 "trajectory", "fit", "rim", "warnings"):
         assert key in m
@@ -331,7 +343,7 @@ def test_shot_metrics_document() -> None:
     assert abs(rim_doc["left_right_m"] - truth[i, 2]) < 0.05  # facing +X with Y up, +Z is the right
     assert set(rim_doc["uncertainty"]) == {"entry_angle_deg", "depth_m", "left_right_m"}
     # no rim: null
-    assert fit.shot_metrics(f, geom.pose, frames, geom.fps)["rim"] is None
+    assert shot_document(f, geom.pose, frames, geom.fps)["rim"] is None
 
 
 def test_frames_after_an_impact_are_cut_from_the_fit() -> None:

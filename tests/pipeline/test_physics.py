@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 
 from worker.pipeline import physics
-from worker.pipeline.fit.reprojection import FIT_STEP_S
+from worker.pipeline.fit.model import FIT_STEP_S
 from worker.pipeline.types import PhysicsParams
 
 
@@ -115,7 +115,7 @@ def _speed_through(target: np.ndarray, start: np.ndarray, elev_deg: float, param
 
 
 def test_brancazio_minimum_speed_free_throw_without_drag() -> None:
-    """No drag: min-speed launch = 45 deg + half the angle to the rim (51.2 deg, 7.15 m/s; PHYSICS.md)."""
+    """No drag: min-speed launch = 45 deg + half the angle to the rim (51.2 deg, 7.15 m/s; docs/physics.md, P2)."""
     params = PhysicsParams(cd=0.0, buoyancy=False, g_mps2=9.81)
     start = np.array([0.0, 2.13, 0.0])
     rim = np.array([4.19, 3.05, 0.0])

@@ -38,7 +38,8 @@ def _the_shot(name: str) -> dict[str, Any]:
 
 @pytest.mark.parametrize("name", CLIPS, ids=["indoor", "outdoor"])
 def test_calibration_file_solves(name: str) -> None:
-    from worker.pipeline.camera.calibration import load_calibration, solve_calibration
+    from worker.pipeline.camera.calibration_file import load_calibration
+    from worker.pipeline.camera.solve import solve_calibration
 
     ci = load_calibration(CALIB / (Path(name).stem + ".json"))
     report = solve_calibration(ci)

@@ -1,4 +1,4 @@
-"""analyze.join_later_observations: a shot's later part, tracked as another track after the ball left
+"""shots.join.join_later_observations: a shot's later part, tracked as another track after the ball left
 the frame or was lost, is joined to its flight (and only that).
 
 Two kinds of data, both real engine runs with no stand-ins:
@@ -25,8 +25,10 @@ import pytest
 
 from tests.pipeline import fit_helpers as fh
 from worker.pipeline import analyze, physics
-from worker.pipeline.camera import calibration
+from worker.pipeline import camera as calibration
 from worker.pipeline.release import change_point as release
+from worker.pipeline.shots import decide, join
+from worker.pipeline.shots.flight_fit import fit_flight
 from worker.pipeline.track import tracker as track
 from worker.pipeline.types import (
     CalibrationInput,
@@ -108,12 +110,12 @@ def _own_and_descent(court: Court, last_own: int = 122, first_again: int = 136
 
 def _fit(court: Court, flight: Flight):
     rel = release.find_release(flight, FPS)
-    return rel, analyze._fit_flight(flight, rel, court.report, court.ci, CONFIG, "reprojection")
+    return rel, fit_flight(flight, rel, court.report, court.ci, CONFIG, "reprojection")
 
 
 def _join(court: Court, flight: Flight, pool: list[Observation]):
     rel, own_fit = _fit(court, flight)
-    joined_flight, joined_fit, joined = analyze.join_later_observations(
+    joined_flight, joined_fit, joined = join.join_later_observations(
         flight, rel, own_fit, pool, court.report, court.ci, CONFIG, rim=analyze._rim_point(court.ci))
     return own_fit, joined_flight, joined_fit, joined
 
@@ -209,8 +211,8 @@ def test_a_flight_that_ended_at_an_impact_gets_nothing_joined(court: Court) -> N
 def test_nothing_to_join_leaves_the_shot_as_it_was(court: Court) -> None:
     flight, _ = _own_and_descent(court)
     rel, own_fit = _fit(court, flight)
-    out = analyze.join_later_observations(flight, rel, own_fit, [], court.report, court.ci, CONFIG,
-                                          rim=analyze._rim_point(court.ci))
+    out = join.join_later_observations(flight, rel, own_fit, [], court.report, court.ci, CONFIG,
+                                       rim=analyze._rim_point(court.ci))
     assert out[0] is flight and out[1] is own_fit and out[2] == []
 
 
@@ -220,11 +222,11 @@ def test_a_joined_descent_does_not_make_the_next_shot_an_overlap() -> None:
         return {"release": {"frame": release_frame}, "fit": {"n_points": len(obs)}, "observations": obs}
 
     warnings: list[str] = []
-    kept = analyze._drop_overlapping([shot(10, range(0, 40), range(60, 90)), shot(85, range(70, 120), range(0))],
+    kept = decide.drop_overlapping([shot(10, range(0, 40), range(60, 90)), shot(85, range(70, 120), range(0))],
                                      warnings)
     assert [s["release"]["frame"] for s in kept] == [10, 85] and warnings == []
     # the shots' own tracks overlapping is still one ball counted twice
-    kept = analyze._drop_overlapping([shot(10, range(0, 80), range(0)), shot(60, range(50, 120), range(0))],
+    kept = decide.drop_overlapping([shot(10, range(0, 80), range(0)), shot(60, range(50, 120), range(0))],
                                      warnings)
     assert len(kept) == 1 and warnings
 
@@ -363,14 +365,14 @@ def test_the_joined_radius_adds_nothing_the_centres_do_not_carry(cropped: dict) 
     info = cropped["info"]
     ci, report = analyze.prepare_calibration(cropped["calib"], (info.width, info.height))
     rel = release.find_release(fl, info.fps_float)
-    own_fit = analyze._fit_flight(fl, rel, report, ci, CONFIG, "reprojection")
+    own_fit = fit_flight(fl, rel, report, ci, CONFIG, "reprojection")
     ins = {(o.frame, o.track_id) for o in fl.observations}
     pool = [o for o in cropped["obs"] if (o.frame, o.track_id) not in ins]
     angles = []
     for with_radius in (False, True):
-        _, f, joined = analyze.join_later_observations(fl, rel, own_fit, pool, report, ci, CONFIG,
-                                                       rim=analyze._rim_point(ci),
-                                                       params=analyze.JoinParams(fit_joined_radius=with_radius))
+        _, f, joined = join.join_later_observations(fl, rel, own_fit, pool, report, ci, CONFIG,
+                                                    rim=analyze._rim_point(ci),
+                                                    params=join.JoinParams(fit_joined_radius=with_radius))
         assert joined
         angles.append(np.array(physics.release_angles(f.v0_mps)))
     assert np.all(np.abs(angles[1] - angles[0]) < [0.03, 0.1, 0.1]), angles
@@ -406,12 +408,12 @@ def test_the_join_gate_carries_the_lift_state_correlation(court: Court) -> None:
     cross = np.asarray(shot_fit.extra["covariance_state_lift"])
     lift_sigma = float(shot_fit.extra["lift_sigma"])
     t = np.array([shot_fit.release_time_s + 1.2])
-    _, _, C = analyze._perturbed_flights(shot_fit, t)
+    _, _, C = join._perturbed_flights(shot_fit, t)
     assert C.shape == (7, 7) and np.allclose(C[:6, 6], cross) and np.allclose(C[6, :6], cross)
     corr_vy = cross[4] / math.sqrt(C[4, 4] * lift_sigma**2)
     assert abs(corr_vy) > 0.5, corr_vy              # the correlation the gate must not drop
     # linearised spread at t vs the spread of flights drawn from the same joint covariance
-    Pb, steps, C = analyze._perturbed_flights(shot_fit, t)   # row 0 the flight, then +/- each parameter
+    Pb, steps, C = join._perturbed_flights(shot_fit, t)   # row 0 the flight, then +/- each parameter
     J = (Pb[1::2] - Pb[2::2]) / (2.0 * steps[:, None, None])
     sigma_lin = np.sqrt(np.einsum("jta,jk,kta->ta", J, C, J))[0]
     rng = np.random.default_rng(0)

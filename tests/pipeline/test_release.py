@@ -106,7 +106,7 @@ def test_predicted_samples_are_ignored() -> None:
 
 
 def test_threshold_test_fires_early_the_change_point_does_not() -> None:
-    """PHYSICS.md: a residual threshold test fires early; the change-point fit is unbiased."""
+    """docs/physics.md, P13: a residual threshold test fires early; the change-point fit is unbiased."""
     geom = fh.lab_geometry()
     early, cp = [], []
     for seed in range(8):

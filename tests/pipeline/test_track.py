@@ -22,7 +22,7 @@ from tests.pipeline.detect_helpers import (
     shot_states,
     with_impact,
 )
-from worker.pipeline.detect.detectors import ClassicBallDetector
+from worker.pipeline.detect.classic import ClassicBallDetector
 from worker.pipeline.track.tracker import split_flights, track_video
 from worker.pipeline.types import Observation, PipelineConfig
 

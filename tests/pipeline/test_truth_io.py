@@ -7,7 +7,7 @@ import pytest
 
 from tests.pipeline.validate_helpers import Session, ShotSpec, motive_csv_text
 from worker.pipeline.errors import TruthError
-from worker.validation import validate
+from worker.validation import gt_release
 from worker.validation.truth_io import load_truth, parse_axis_remap, write_truth_csv
 
 
@@ -68,7 +68,7 @@ def test_motive_csv_with_remap_mm_and_lost_frames(tmp_path, session):
     np.testing.assert_allclose(t.xyz[ok], truth.xyz[ok], atol=2e-6)
     np.testing.assert_allclose(t.times_s, truth.times_s, atol=1e-6)
     # The lost frame is bridged and the study's heuristic still finds the one shot.
-    shots = validate.find_gt_releases(t)
+    shots = gt_release.find_gt_releases(t)
     assert len(shots) == 1
     assert shots[0].t_gt_s == pytest.approx(0.8013, abs=12 / 240)
     # Without the remap the Z axis comes back mirrored.
@@ -142,7 +142,7 @@ def test_uneven_sampling_is_refused(tmp_path):
     path = tmp_path / "uneven.csv"
     path.write_text("time_s,x,y,z\n" + "".join(f"{t:.6f},0,1,0\n" for t in times))
     with pytest.raises(TruthError, match="not evenly spaced"):
-        validate.find_gt_releases(load_truth(path))
+        gt_release.find_gt_releases(load_truth(path))
 
 
 def test_missing_rows_become_gaps():
@@ -158,5 +158,5 @@ def test_missing_rows_become_gaps():
     assert len(grid) == len(full)
     assert np.isnan(grid.xyz[~keep]).all() and np.isfinite(grid.xyz[keep]).all()
     np.testing.assert_allclose(grid.times_s, full.times_s, atol=1e-9)
-    assert [round(g.t_gt_s, 6) for g in validate.find_gt_releases(cut)] == \
-        [round(g.t_gt_s, 6) for g in validate.find_gt_releases(full)]
+    assert [round(g.t_gt_s, 6) for g in gt_release.find_gt_releases(cut)] == \
+        [round(g.t_gt_s, 6) for g in gt_release.find_gt_releases(full)]

@@ -18,15 +18,18 @@ import pytest
 
 from tests.pipeline import fit_helpers as fh
 from tests.pipeline import synth_helpers as sh
+from worker.pipeline import camera as C
 from worker.pipeline import physics
 from worker.pipeline.analyze import config_from_options, prepare_calibration, track_clip
-from worker.pipeline.camera import calibration as C
+from worker.pipeline.camera.focal import GIVEN_FOCAL_SIGMA_REL
 from worker.pipeline.errors import CalibrationError
 from worker.pipeline.fit import reprojection as fit
 from worker.pipeline.fit import uncertainty
+from worker.pipeline.fit.fixed_depth import fit_fixed_depth
 from worker.pipeline.release import change_point as release
+from worker.pipeline.result.build import shot_document
 from worker.pipeline.track import tracker as track
-from worker.pipeline.types import Intrinsics, PipelineConfig
+from worker.pipeline.types import Intrinsics, PipelineConfig, ShotFit
 from worker.synth import clip as synth
 
 CONFIG = PipelineConfig()
@@ -50,8 +53,8 @@ def _court_calibration(geom: fh.Geometry, fx_scale: float = 1.0, seed: int = 3, 
                        for i, (p, q) in enumerate(zip(COURT_POINTS[ok], uv[ok], strict=True))]}
 
 
-def _angles_sigma(f: fit.ShotFit) -> np.ndarray:
-    u = fit.shot_metrics(f, None, [], 60.0)["uncertainty"]  # type: ignore[arg-type]
+def _angles_sigma(f: ShotFit) -> np.ndarray:
+    u = shot_document(f, None, [], 60.0)["uncertainty"]  # type: ignore[arg-type]
     return np.array([u["speed_mps"], u["elevation_deg"], u["azimuth_deg"]])
 
 
@@ -63,10 +66,10 @@ def test_focal_sigma_by_source_preset_given_override_and_round_trip() -> None:
     geom = fh.court_geometry()
     doc = _court_calibration(geom)
     ci = C.load_calibration(doc)
-    assert (ci.focal_source, ci.focal_sigma_rel) == ("given", C.GIVEN_FOCAL_SIGMA_REL)
+    assert (ci.focal_source, ci.focal_sigma_rel) == ("given", GIVEN_FOCAL_SIGMA_REL)
     rep = C.solve_calibration(ci)
     d = C.report_to_dict(rep)
-    assert (d["focal_source"], d["focal_sigma_rel"]) == ("given", C.GIVEN_FOCAL_SIGMA_REL)
+    assert (d["focal_source"], d["focal_sigma_rel"]) == ("given", GIVEN_FOCAL_SIGMA_REL)
     assert d["focal_length_px"] == pytest.approx(geom.pose.intrinsics.fx)
     # a stated sigma wins, and the written calibration keeps sigma and source
     doc["intrinsics"]["fx_sigma_rel"] = 0.004
@@ -155,7 +158,7 @@ def court_shot() -> tuple[fh.Geometry, fh.Shot]:
 
 
 def _widened(geom: fh.Geometry, shot: fh.Shot, sigma: float, fx_scale: float = 1.0
-             ) -> tuple[fit.ShotFit, fit.ShotFit, object]:
+             ) -> tuple[ShotFit, ShotFit, object]:
     ci = C.load_calibration(_court_calibration(geom, fx_scale, fx_sigma_rel=sigma))
     rep = C.solve_calibration(ci)
     nominal = fit.fit_reprojection(shot.flight, shot.true_release, rep.pose, CONFIG,
@@ -221,8 +224,8 @@ def test_the_widened_sigma_covers_a_wrong_focal_length(court_shot) -> None:
     truth = np.array(physics.release_angles(v_true))
     err = np.concatenate([np.array(physics.release_angles(nominal.v0_mps)) - truth, nominal.p0_m - p_true])
 
-    def z(f: fit.ShotFit) -> np.ndarray:
-        u = fit.shot_metrics(f, None, [], geom.fps)["uncertainty"]  # type: ignore[arg-type]
+    def z(f: ShotFit) -> np.ndarray:
+        u = shot_document(f, None, [], geom.fps)["uncertainty"]  # type: ignore[arg-type]
         return err / np.array([u["speed_mps"], u["elevation_deg"], u["azimuth_deg"], *u["position_m"]])
 
     z_nom, z_wide = z(nominal), z(wide)
@@ -248,7 +251,7 @@ def test_a_fit_without_covariance_or_another_method_is_returned_as_it_is(court_s
     geom, shot = court_shot
     ci = C.load_calibration(_court_calibration(geom, fx_sigma_rel=0.05))
     rep = C.solve_calibration(ci)
-    fd = fit.fit_fixed_depth(shot.flight, shot.true_release, rep.pose, CONFIG)
+    fd = fit_fixed_depth(shot.flight, shot.true_release, rep.pose, CONFIG)
     assert uncertainty.with_focal_uncertainty(shot.flight, shot.true_release, rep, ci, CONFIG, fd) is fd
 
 
@@ -276,7 +279,7 @@ def test_a_degenerate_re_solve_keeps_the_nominal_fit_with_a_warning(court_shot) 
         assert any("could not be propagated" in w for w in out.warnings), (case, out.warnings)
         assert len(out.warnings) == len(nom_k.warnings) + 1
         # and the shot's metrics still come out (the warning travels, no traceback)
-        assert fit.shot_metrics(out, None, [], 60.0)["uncertainty"]["azimuth_deg"] > 0  # type: ignore[arg-type]
+        assert shot_document(out, None, [], 60.0)["uncertainty"]["azimuth_deg"] > 0  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -306,8 +309,8 @@ def test_rendered_clip_with_a_wrong_focal_is_covered_by_the_widened_sigma(tmp_pa
     err = np.concatenate([np.array(physics.release_angles(nominal.v0_mps)) - true_angles,
                           nominal.p0_m - np.array(truth["release_position_m"])])
 
-    def z(f: fit.ShotFit) -> np.ndarray:
-        u = fit.shot_metrics(f, report.pose, [], info.fps_float)["uncertainty"]
+    def z(f: ShotFit) -> np.ndarray:
+        u = shot_document(f, report.pose, [], info.fps_float)["uncertainty"]
         return err / np.array([u["speed_mps"], u["elevation_deg"], u["azimuth_deg"], *u["position_m"]])
 
     z_nom, z_wide = z(nominal), z(wide)

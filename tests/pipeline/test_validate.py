@@ -21,7 +21,7 @@ from tests.pipeline.validate_helpers import (
 )
 from worker.pipeline import physics
 from worker.pipeline.errors import TruthError
-from worker.validation import validate
+from worker.validation import gt_release, metrics, sync, validate
 from worker.validation.report import format_table, write_report
 from worker.validation.truth_io import Truth, write_truth_csv
 
@@ -45,7 +45,7 @@ def three() -> Session:
 
 
 def _gt_times(truth: Truth) -> list[float]:
-    return [g.t_gt_s for g in validate.find_gt_releases(truth)]
+    return [g.t_gt_s for g in gt_release.find_gt_releases(truth)]
 
 
 # ----------------------------------------------------------------------------- GT release heuristic
@@ -53,7 +53,7 @@ def _gt_times(truth: Truth) -> list[float]:
 
 def test_gt_release_heuristic_on_a_clean_flight(one):
     truth = one.truth()
-    shots = validate.find_gt_releases(truth)
+    shots = gt_release.find_gt_releases(truth)
     assert len(shots) == 1
     g = shots[0]
     t_rel = ONE[0].t_release_s
@@ -78,14 +78,14 @@ def test_gt_release_heuristic_on_a_clean_flight(one):
 
 
 def test_phase_column_is_not_used_to_find_the_release(one):
-    with_phase = validate.find_gt_releases(one.truth())
-    without = validate.find_gt_releases(one.truth(with_phase=False))
+    with_phase = gt_release.find_gt_releases(one.truth())
+    without = gt_release.find_gt_releases(one.truth(with_phase=False))
     assert [g.t_gt_s for g in with_phase] == [g.t_gt_s for g in without]
     assert without[0].delay_s is None and without[0].true_release_s is None
 
 
 def test_refine_option_uses_the_change_point(one):
-    g = validate.find_gt_releases(one.truth(), validate.GtReleaseParams(refine=True))[0]
+    g = gt_release.find_gt_releases(one.truth(), gt_release.GtReleaseParams(refine=True))[0]
     # T_GT becomes the first sample at or after the change point: the first free-flight sample.
     assert g.t_gt_s == pytest.approx(math.ceil(ONE[0].t_release_s * 240) / 240)
     assert g.delay_s == pytest.approx(0.0)
@@ -94,7 +94,7 @@ def test_refine_option_uses_the_change_point(one):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_heuristic_with_mocap_noise(three, seed):
     truth = three.truth(noise_m=0.0005, rng=np.random.default_rng(seed))
-    shots = validate.find_gt_releases(truth)
+    shots = gt_release.find_gt_releases(truth)
     assert len(shots) == 3
     for g, spec in zip(shots, THREE, strict=True):
         assert 0 < g.delay_s * 240 <= 12
@@ -104,10 +104,10 @@ def test_heuristic_with_mocap_noise(three, seed):
 
 def test_bounces_and_drops_are_not_shots(three):
     # The constructed session bounces off the board and the floor after every shot.
-    assert len(validate.find_gt_releases(three.truth())) == 3
+    assert len(gt_release.find_gt_releases(three.truth())) == 3
     drop, _ = drop_truth(offset_s=0.0, duration_s=4.0, t_drop_video_s=0.5)
-    assert validate.find_gt_releases(drop) == []
-    kept = validate.find_gt_releases(drop, validate.GtReleaseParams(reject_bounces=False))
+    assert gt_release.find_gt_releases(drop) == []
+    kept = gt_release.find_gt_releases(drop, gt_release.GtReleaseParams(reject_bounces=False))
     assert len(kept) >= 1  # without the rule the first bounce would count as a launch
 
 
@@ -212,7 +212,7 @@ def test_matching_multiple_shots_with_false_and_missed(three):
 
 
 def test_match_shots_is_one_to_one_closest_first():
-    pairs = validate.match_shots([1.0, 1.1, 5.0, 9.0], [1.08, 4.6, 20.0], tolerance_s=0.5)
+    pairs = metrics.match_shots([1.0, 1.1, 5.0, 9.0], [1.08, 4.6, 20.0], tolerance_s=0.5)
     assert pairs == [(1, 0), (2, 1)]
 
 
@@ -222,7 +222,7 @@ def test_json_document_has_the_issue_keys(three):
     assert list(out) == ["matched", "truth_shots", "false_shots", "metrics", "shots", "gt_release_delay_s"]
     no_phase = validate.validate(three.truth(with_phase=False), result_doc(three, _gt_times(truth)))
     assert list(no_phase) == ["matched", "truth_shots", "false_shots", "metrics", "shots"]
-    assert list(out["metrics"]) == list(validate.METRIC_KEYS) == [
+    assert list(out["metrics"]) == list(metrics.METRIC_KEYS) == [
         "temporal_error_s", "release_position_error_m", "initial_offset_m", "rmse_m", "max_deviation_m",
         "tracked_pct", "speed_error_mps", "elevation_error_deg", "azimuth_error_deg"]
     for stats in out["metrics"].values():
@@ -234,7 +234,7 @@ def test_json_document_has_the_issue_keys(three):
 
 
 def _record(**values: float) -> dict:
-    rec = {"status": "matched", **{k: values.get(k, 0.0) for k in validate.METRIC_KEYS}}
+    rec = {"status": "matched", **{k: values.get(k, 0.0) for k in metrics.METRIC_KEYS}}
     rec["signed"] = {"speed_mps": values.get("d_speed", 0.0), "elevation_deg": 0.0, "azimuth_deg": 0.0}
     rec["gt"] = {"speed_mps": 4.0, "elevation_deg": 50.0, "azimuth_deg": 0.0}
     return rec
@@ -243,18 +243,18 @@ def _record(**values: float) -> dict:
 def test_aggregate_uses_the_study_columns():
     vals = [0.1, 0.4, 0.2, 0.9, 0.3]
     records = [_record(rmse_m=v) for v in vals] + [{"status": "false_shot"}, {"status": "missed", "gt": {}}]
-    stats = validate.aggregate(records)["rmse_m"]
+    stats = metrics.aggregate(records)["rmse_m"]
     arr = np.array(vals)
     assert stats["mean"] == pytest.approx(arr.mean())
     assert stats["sd"] == pytest.approx(arr.std(ddof=1))
     assert stats["median"] == pytest.approx(0.3)
     assert stats["iqr"] == pytest.approx(np.percentile(arr, 75) - np.percentile(arr, 25))
-    assert validate.aggregate([_record(rmse_m=0.2)])["rmse_m"]["sd"] is None  # one shot: no SD
+    assert metrics.aggregate([_record(rmse_m=0.2)])["rmse_m"]["sd"] is None  # one shot: no SD
 
 
 def test_bland_altman_bias_and_limits():
     diffs = [0.5, 0.7, 0.4, 0.6, 0.65]
-    ba = validate.bland_altman([_record(d_speed=d) for d in diffs])["speed_mps"]
+    ba = metrics.bland_altman([_record(d_speed=d) for d in diffs])["speed_mps"]
     arr = np.array(diffs)
     assert ba["n"] == 5
     assert ba["bias"] == pytest.approx(arr.mean())
@@ -267,19 +267,19 @@ def test_combine_pools_clips(one, three):
     t1, t3 = one.truth(), three.truth()
     a = validate.validate(t1, result_doc(one, _gt_times(t1), shift_m=(0, 0, 0.05)))
     b = validate.validate(t3, result_doc(three, _gt_times(t3)[:2], shift_m=(0, 0, 0.02)))
-    both = validate.combine([a, b])
+    both = metrics.combine([a, b])
     assert (both["matched"], both["truth_shots"], both["false_shots"]) == (3, 4, 0)
-    assert both["metrics"] == validate.aggregate(a["shots"] + b["shots"])
+    assert both["metrics"] == metrics.aggregate(a["shots"] + b["shots"])
     assert both["metrics"]["rmse_m"]["mean"] == pytest.approx((0.05 + 0.02 + 0.02) / 3, abs=1e-4)
     json.loads(json.dumps(both))
 
 
 def test_study_table_constant():
-    assert validate.STUDY_TABLE_1["azimuth_error_deg"] == {"mean": 8.8472, "sd": 3.2349, "median": 9.0655,
+    assert metrics.STUDY_TABLE_1["azimuth_error_deg"] == {"mean": 8.8472, "sd": 3.2349, "median": 9.0655,
                                                            "iqr": 4.1196}
-    assert validate.STUDY_TABLE_1["temporal_error_s"]["mean"] == 0.0270
-    assert validate.STUDY_TABLE_1["tracked_pct"]["median"] == 100.0
-    assert set(validate.STUDY_TABLE_1) == set(validate.METRIC_KEYS)
+    assert metrics.STUDY_TABLE_1["temporal_error_s"]["mean"] == 0.0270
+    assert metrics.STUDY_TABLE_1["tracked_pct"]["median"] == 100.0
+    assert set(metrics.STUDY_TABLE_1) == set(metrics.METRIC_KEYS)
 
 
 # ----------------------------------------------------------------------------- bad results
@@ -396,7 +396,7 @@ def test_sync_offset_from_a_ball_drop(drop_clip, detector):
     offset = 3.2109
     truth, t_imp_truth = drop_truth(offset, duration_s=6.0, t_drop_video_s=0.25)
     assert t_imp_truth - t_imp_video == pytest.approx(offset)
-    r = validate.sync_offset(clip, truth, detector=detector)
+    r = sync.sync_offset(clip, truth, detector=detector)
     # Both sides refined to sub-sample time: well inside one frame (8.3 ms); the study's
     # frame/sample figure is within one frame too.
     assert abs(r.offset_s - offset) < 3e-3, r
@@ -435,8 +435,8 @@ def test_renderer_truth(tmp_path):
     synth.render_scene(scene, tmp_path)
     truth = load_truth(tmp_path / "truth.csv")
     shot = json.loads((tmp_path / "shots.json").read_text())["shots"][0]
-    study = validate.find_gt_releases(truth)
-    free = validate.find_gt_releases(truth, validate.GtReleaseParams(fit_model="free"))
+    study = gt_release.find_gt_releases(truth)
+    free = gt_release.find_gt_releases(truth, gt_release.GtReleaseParams(fit_model="free"))
     assert len(study) == len(free) == 1
     t_rel = shot["release_time_s"]
     assert 0 < (study[0].t_gt_s - t_rel) * 240 <= 12  # the study's heuristic: a few samples late
@@ -452,6 +452,6 @@ def test_slow_free_flights_are_not_shots():
     """A ball tossed at 1.5 m/s (a small bounce, a roll off the rim) is no shot unless asked."""
     slow = Session([ShotSpec(1.0013, speed_mps=1.5, elevation_deg=60.0)], 2.6)
     truth = slow.truth()
-    assert validate.find_gt_releases(truth) == []
-    found = validate.find_gt_releases(truth, validate.GtReleaseParams(min_speed_mps=1.0))
+    assert gt_release.find_gt_releases(truth) == []
+    found = gt_release.find_gt_releases(truth, gt_release.GtReleaseParams(min_speed_mps=1.0))
     assert len(found) == 1 and found[0].speed_mps < 1.5

@@ -238,7 +238,7 @@ def test_variable_rate_uses_timestamps(tmp_path: Path) -> None:
 
 
 def test_average_rate_off_the_frame_spacing(tmp_path: Path) -> None:
-    # The phone trap (shared/real/README.md): frames 1/60 s apart after an odd first step, so the
+    # The phone trap (docs/real-footage.md, "Frame timing"): frames 1/60 s apart after an odd first step, so the
     # container's average rate (frames / duration) is about 60.3 fps.
     path = vh.make_timed_clip(tmp_path / "phone.mp4", 60, "setpts='if(eq(N,0),0,(N-0.3)/(60*TB))'")
     cap = cv2.VideoCapture(str(path))

@@ -1,4 +1,5 @@
-"""RELIABILITY.md Q1-Q8 and Q11 with real ``python -m worker`` processes, real signals, one SQLite file.
+"""docs/reliability.md Q1-Q8, Q11, V1 and V2 with real ``python -m worker`` processes, real signals,
+one SQLite file.
 
 Jobs use the fault-injection options (``MONOSHOT_ENABLE_FAULT_INJECTION``): ``sleep:S`` runs the
 engine's child process but skips the engine (``shots:N`` adds N placeholder shots to its document),

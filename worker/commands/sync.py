@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from worker.validation import truth_io
-    from worker.validation.validate import sync_offset
+    from worker.validation.sync import sync_offset
 
     truth = truth_io.load_truth(args.truth, fmt=args.truth_format, axis_remap=args.axis_remap,
                                 rigid_body=args.rigid_body)

@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from worker.pipeline.errors import TruthError
     from worker.pipeline.types import PhysicsParams
-    from worker.validation import truth_io, validate
+    from worker.validation import gt_release, truth_io, validate
     from worker.validation.report import format_table, write_report
 
     truth = truth_io.load_truth(args.truth, fmt=args.truth_format, axis_remap=args.axis_remap,
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise TruthError(f"{result_path}: not a JSON result document ({exc})") from exc
     phys = PhysicsParams(g_mps2=9.81, buoyancy=bool(args.gt_buoyancy))
-    gt_params = validate.GtReleaseParams(refine=bool(args.refine_release), fit_model=args.gt_fit)
+    gt_params = gt_release.GtReleaseParams(refine=bool(args.refine_release), fit_model=args.gt_fit)
     out = validate.validate(truth, doc, offset_s=args.offset_s, x_end=args.x_end, physics=phys,
                             gt_params=gt_params, tolerance_s=args.tolerance_s)
     if args.json_out:

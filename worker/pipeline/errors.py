@@ -70,3 +70,9 @@ class TruthError(PipelineError):
     """A ground-truth or result file for validation is malformed (``truth_invalid``)."""
 
     code = "truth_invalid"
+
+
+class ResultError(PipelineError):
+    """A document is not a well-formed ``monoshot.result/1`` document (``result_invalid``)."""
+
+    code = "result_invalid"

@@ -67,7 +67,7 @@ class Range:
 
 
 #: The allowed range of every numeric option, keyed as the option is named (``physics.`` prefix for
-#: PhysicsParams). From what each field means (worker/pipeline/types.py, PHYSICS.md); generous enough
+#: PhysicsParams). From what each field means (worker/pipeline/types.py, docs/physics.md); generous enough
 #: for any real ball, camera and atmosphere, tight enough that a typo or a sign slip is refused at
 #: submit instead of failing late or silently finding no shot.
 RANGES: dict[str, Range] = {

@@ -4,7 +4,7 @@
 
 L (``PhysicsParams.lift_per_speed``, 1/m) is a lift coefficient independent of speed; K (the
 ``lift_linear`` arguments, 1/s) is a lift proportional to speed, i.e. C_L proportional to the spin
-parameter r w / |v| at constant spin (what the reprojection fit estimates, see fit.py).
+parameter r w / |v| at constant spin (what the reprojection fit estimates, see fit/reprojection.py).
 
 The fit calls the integrator many times, so it is a vectorised fixed-step RK4 over a batch of initial
 states, with cubic Hermite interpolation (positions and velocities at the nodes) to the requested

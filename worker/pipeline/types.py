@@ -273,7 +273,7 @@ class Release:
 
 @dataclass(frozen=True)
 class PhysicsParams:
-    """Ball and air. Defaults from the study and PHYSICS.md; all configurable.
+    """Ball and air. Defaults from the study and docs/physics.md (P3, P4); all configurable.
 
     ``buoyancy`` True makes the effective gravity g (1 - rho V / m) (about 9.67 m/s^2).
     ``lift_per_speed`` is an optional Magnus term: acceleration magnitude lift_per_speed * |v|^2
@@ -356,7 +356,7 @@ class PipelineConfig:
         max_bridge_frames: Kalman predictions allowed over a gap before the track is lost.
         min_flight_frames: shorter runs are not shots.
         rolling_shutter_readout_s: sensor readout time, first to last row (None: the calibration's
-            value, 0 when it has none). Phones read rows over 5 to 30 ms (PHYSICS.md).
+            value, 0 when it has none). Phones read rows over 5 to 30 ms (docs/physics.md, P6).
         pose_model: a YOLOv8-pose ONNX path, or ``blazepose`` for the built-in offline backend
             (``monoshot models install --pose``); None: no pose, release from the ball alone.
         release_model: ReleaseRelationNet ONNX used with pose (None: the shipped default).

@@ -7,7 +7,7 @@ The truth model is deliberately richer than the engine's (worker/pipeline/physic
 with buoyancy in ``g_eff = g (1 - rho V / m)``, quadratic drag and Magnus lift from backspin. The
 lift coefficient follows Sawicki, Hubbard and Stronge (Am. J. Phys. 2003): C_L = 1.5 S for S < 0.1,
 else 0.09 + 0.6 S, with the spin parameter S = r |omega| / |v|, capped at ``cl_max``. For a size-7
-ball that is 2 to 6 % of g at 1 to 3 rev/s (PHYSICS.md). The flight is integrated with scipy's DOP853
+ball that is 2 to 6 % of g at 1 to 3 rev/s (docs/physics.md, P5). The flight is integrated with scipy's DOP853
 (rtol 1e-11) and dense output; it ends at the first contact with an obstacle (a box such as the lab's
 table or a backboard, the rim as a torus, the net) or the floor.
 

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from worker.validation.validate import (
+from worker.validation.metrics import (
     METRIC_KEYS,
     METRIC_LABELS,
     PARAM_KEYS,

@@ -19,7 +19,7 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from worker.pipeline.detect.detectors import letterbox
+from worker.pipeline.detect.onnx_detector import letterbox
 from worker.pipeline.errors import ModelError
 from worker.pipeline.onnx_session import open_session
 from worker.pipeline.types import Flight, WristTrack

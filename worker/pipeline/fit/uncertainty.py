@@ -1,7 +1,7 @@
 """The focal length's uncertainty in a shot's: the pose re-solved at fx (1 +/- s), the flight refitted.
 
-``fit.fit_reprojection`` builds the covariance of the release state (p0, v0) from the fit's Jacobian,
-the release instant's sigma and the camera pose's covariance (``CalibrationReport.pose_covariance``).
+``fit.reprojection.fit_reprojection`` builds the covariance of the release state (p0, v0) from the fit's
+Jacobian, the release instant's sigma and the camera pose's covariance (``CalibrationReport.pose_covariance``).
 That pose covariance is solvePnP's with the intrinsics held FIXED, so it says nothing about how well
 the focal length is known, and a focal length is often the least known thing of all (a lens preset:
 +/-10 % on a phone). Scaling fx alone would be wrong: the clicked points pin the pose, so another fx
@@ -10,16 +10,16 @@ flight seen through that camera lands elsewhere. The honest way is a sensitivity
 
 1. solve the calibration again with fx, fy multiplied by (1 + s) and by (1 - s), s the focal
    length's relative 1-sigma (``CalibrationReport.focal_sigma_rel``; everything else kept, the pose
-   warm-started from the nominal one: ``calibration.solve_with_focal_scale``);
+   warm-started from the nominal one: ``camera.solve.solve_with_focal_scale``);
 2. refit the shot's release state through each camera (warm-started from the nominal fit:
-   ``fit.refit_with_pose``);
+   ``fit.reprojection.refit_with_pose``);
 3. add the central difference's spread to the covariance: with d = (x(+s) - x(-s)) / 2 the term is
    d d^T (= J s^2 J^T with J = dx / d(scale)).
 
 For a linear Gaussian model this is exact: the nominal covariance is the state's covariance at a known
 focal length, and adding the focal term is the Schur complement that marginalises the focal length
 out. Speed, elevation, azimuth, position and the rim-plane crossing inherit it through
-``fit.shot_metrics``. The cost is two warm-started calibration refinements and two warm-started
+``result.build.shot_document``. The cost is two warm-started calibration refinements and two warm-started
 flight solves (about 15 to 40 ms a shot; docs/method.md gives the measured figures).
 """
 
@@ -33,7 +33,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from worker.pipeline.camera import calibration
+from worker.pipeline.camera import solve
 from worker.pipeline.errors import PipelineError
 from worker.pipeline.fit import reprojection as fit
 from worker.pipeline.types import (
@@ -77,7 +77,7 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
     steps = evaluations = 0
     try:
         for sign in (1.0, -1.0):
-            rep = calibration.solve_with_focal_scale(ci, 1.0 + sign * s, report)
+            rep = solve.solve_with_focal_scale(ci, 1.0 + sign * s, report)
             one: dict = {}
             p0, v0 = fit.refit_with_pose(nominal, flight, release, rep.pose, info=one)
             steps, evaluations = steps + one["steps"], evaluations + one["evaluations"]

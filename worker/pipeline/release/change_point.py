@@ -15,11 +15,11 @@ least-squares solves; t_r is scanned on a 0.1-frame grid and the minimum taken.
 Why sub-frame: the hinge columns at the last in-hand samples, (t_r - t_i)^2..., change continuously
 with t_r, so the profile is continuous between frames and its minimum carries information below one
 frame interval; its precision is what the data say it is: the 1-sigma is the spread of t_r under the
-profile read as a likelihood, exp(-chi^2 / 2) (reported as ``time_sigma_s``; PHYSICS.md: about 6 ms
+profile read as a likelihood, exp(-chi^2 / 2) (reported as ``time_sigma_s``; docs/physics.md, P13: about 6 ms
 at 1 px noise for an abrupt release).
 
 Why not a threshold on residuals: a ball just before release deviates from free flight only as
-(t_r - t)^2, so the first sample "consistent with free flight" comes 20 to 70 ms early (PHYSICS.md).
+(t_r - t)^2, so the first sample "consistent with free flight" comes 20 to 70 ms early (docs/physics.md, P13).
 That test is used here only for the coarse window. When the fingers' push fades out smoothly, the
 acceleration jump at t_r is not significant and the ball alone cannot time the release (15 to 45 ms):
 the result then carries a low confidence and, when a wrist track exists, the wrist is used.
@@ -49,7 +49,7 @@ GRID_FRAMES = 0.1         # scan step, frames
 MIN_TIME_SIGMA_FRAMES = 0.25  # least 1-sigma of a release time, frames (model fidelity, not noise)
 WRIST_MARGIN = 1.0        # the wrist is "off the ball" beyond (1 + margin) ball radii from its centre
 JUMP_Z_ABRUPT = 3.0       # significance of the acceleration jump that marks an abrupt release
-FADING_TIME_SIGMA_S = 0.03  # 1-sigma of a fading release timed from the ball (PHYSICS.md: 15-45 ms)
+FADING_TIME_SIGMA_S = 0.03  # 1-sigma of a fading release timed from the ball (docs/physics.md, P13: 15-45 ms)
 JUMP_MIN_G = 1.0          # ...and its least size, in units of the free flight's image acceleration
 HAND_MIN_G = 2.0          # least mean extra acceleration of a hand phase along the ball's path, same units
                           # (synthetic and rendered pushes: 2.6-7; the real indoor free flight's hinge: 1.5)
@@ -125,7 +125,7 @@ def _sse(A: np.ndarray, Y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
 def _coarse_start(t: np.ndarray, uv: np.ndarray, sigma: float) -> int:
     """Index of the first sample from which a cubic explains the next POST_WINDOW_S within noise.
 
-    A threshold test: it fires early (PHYSICS.md), which is what a coarse window start needs. The
+    A threshold test: it fires early (docs/physics.md, P13), which is what a coarse window start needs. The
     noise level is the larger of the measured pixel noise and the cubic's own misfit on clean windows
     (the lower quartile over the flight): a very clean track would otherwise fail the test everywhere the
     perspective, drag or rolling shutter bend the image track beyond a cubic by a tenth of a pixel.
@@ -236,7 +236,7 @@ def _jump_ratio(t: np.ndarray, uv: np.ndarray, fps: float, t_r: float, tc: float
         zero, and far less than one g is no jump at all, however significant it is statistically on
         a very clean track. ``hand`` is the extra acceleration along the ball's image velocity at
         release, averaged over the hand samples: a real push takes the ball from the set point to the release speed in a few tenths
-        of a second, several g on average whether it ends abruptly or fades (PHYSICS.md), while a
+        of a second, several g on average whether it ends abruptly or fades (docs/physics.md, P13), while a
         free flight whose image track merely bends off a cubic (perspective, drag, a detector's
         correlated errors) gives a hinge of a g or so.
     """
@@ -431,7 +431,7 @@ def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) ->
         frames_sigma = detail.time_sigma_s * fps
         conf = 1.0 / (1.0 + frames_sigma**2)
         if detail.jump_z < JUMP_Z_ABRUPT or detail.jump_ratio < JUMP_MIN_G:
-            # The push fades out: the ball alone cannot time the release (PHYSICS.md: 15-45 ms), so
+            # The push fades out: the ball alone cannot time the release (docs/physics.md, P13: 15-45 ms), so
             # neither the profile's width nor a high confidence can stand.
             conf = min(conf, 0.35)
             sig_t = max(sig_t, FADING_TIME_SIGMA_S)

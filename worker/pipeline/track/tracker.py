@@ -16,7 +16,7 @@ and rises. Held, dribbled and rolling balls fail those tests and are ignored. Ea
 impact (a sharp deviation from the local parabola) or where the ball leaves the frame. A ball that
 comes back into view (or is found again after being lost) starts a new track, which is never a flight
 of its own when it only comes down; the engine joins it to the shot after the 3D fit, where the fitted
-flight predicts it (``analyze.join_later_observations``).
+flight predicts it (``shots.join.join_later_observations``).
 """
 
 from __future__ import annotations
