@@ -69,6 +69,12 @@ class Unprocessable(AppError):
     slug = "unprocessable"
 
 
+class NotImplementedYet(AppError):
+    """The engine lacks a function this use case needs (an older engine)."""
+
+    slug = "not-implemented"
+
+
 class ServiceUnavailable(AppError):
     slug = "service-unavailable"
 
@@ -93,6 +99,7 @@ ERROR_STATUS: dict[type[BaseException], int] = {
     UnsupportedMediaType: 415,
     Unprocessable: 422,
     RequestValidationError: 422,
+    NotImplementedYet: 501,
     ServiceUnavailable: 503,
     OperationalError: 503,
     InsufficientStorage: 507,

@@ -90,18 +90,32 @@ def frame_cache_dir(settings: Settings, video_id: str) -> Path:
     return _inside(settings.cache_dir, settings.cache_dir / "frames" / video_id)
 
 
+def refit_path(settings: Settings, shot_id: str) -> Path:
+    """The full shot document of a coach's re-fit (versions > 1), ``data_dir/refits/<shot_id>.json``."""
+    # Shot ids are server-made uuid4 hex; anything else must never become a path.
+    if not is_valid_id(shot_id):
+        raise ValueError(f"not a shot id: {shot_id!r}")
+    return _inside(settings.data_dir, settings.data_dir / "refits" / f"{shot_id}.json")
+
+
 def ensure_dirs(settings: Settings) -> None:
     for path in (settings.data_dir, settings.videos_dir, settings.tmp_dir, settings.cache_dir):
         path.mkdir(parents=True, exist_ok=True)
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so readers see the old file or the whole new one, never a part."""
+def atomic_write_bytes(path: Path, data: bytes, *, fsync: bool = False) -> None:
+    """Write ``data`` to ``path`` so readers see the old file or the whole new one, never a part.
+
+    ``fsync``: flush the bytes to disk before the rename (a document a database row will point at).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
         with open(tmp, "wb") as fh:
             fh.write(data)
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

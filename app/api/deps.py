@@ -1,4 +1,4 @@
-"""FastAPI dependencies shared by the routers (and usable by web.pages): settings, sessions, auth."""
+"""FastAPI dependencies shared by the routers and the pages (``web.pages``): settings, sessions, auth."""
 
 from __future__ import annotations
 
@@ -53,6 +53,32 @@ def require_token(request: Request) -> None:
     if not token_matches(request.headers.get("authorization"), token):
         # Never echo or log what was sent: it may be a real token for something else.
         raise Unauthorized("missing or wrong bearer token", headers={"WWW-Authenticate": 'Bearer realm="monoshot"'})
+
+
+#: The cookie the sign-in page sets (SameSite=Strict): it lets page loads and the CSV download through.
+TOKEN_COOKIE = "monoshot_token"
+
+
+def cookie_token_ok(request: Request) -> bool:
+    """True when no API token is configured, or the request carries it in the ``monoshot_token`` cookie.
+
+    The pages' own API calls send the token as a bearer header (from localStorage); the cookie only
+    lets the browser's plain navigations (pages, CSV download) through. It is SameSite=Strict, so
+    another site cannot make the browser send it. JSON endpoints never accept it.
+    """
+    token = request.app.state.settings.api_token
+    if token is None:
+        return True
+    given = request.cookies.get(TOKEN_COOKIE, "")
+    return token_matches(f"Bearer {given}", token) if given else False
+
+
+def require_token_or_cookie(request: Request) -> None:
+    """``require_token`` that also accepts the cookie: only for downloads a plain link opens."""
+    token = request.app.state.settings.api_token
+    if token is None or cookie_token_ok(request) or token_matches(request.headers.get("authorization"), token):
+        return
+    raise Unauthorized("missing or wrong token")
 
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]

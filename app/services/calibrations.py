@@ -1,4 +1,5 @@
-"""Calibration use cases: solve with the engine, store versions, list.
+"""Calibration use cases: solve with the engine, store versions, list; the editor's live solve with
+its overlay, lens presets and Gyroflow import.
 
 A calibration is stored as one row per version; ``PUT`` adds a row with the same ``lineage_id`` and
 ``version + 1``, so jobs keep pointing at the exact version they used.
@@ -19,11 +20,15 @@ from app import storage
 from app.db import write_transaction
 from app.errors import NotFound, Unprocessable
 from app.models import Calibration, Video, new_id
+from app.services import overlay
+from worker.pipeline.camera import lens_presets
 from worker.pipeline.camera.calibration_file import load_calibration
+from worker.pipeline.camera.focal import GYROFLOW_FOCAL_SIGMA_REL
 from worker.pipeline.camera.frames import from_user_frame
+from worker.pipeline.camera.intrinsics import load_gyroflow_profile, scale_intrinsics
 from worker.pipeline.camera.projection import project_points
 from worker.pipeline.camera.solve import report_to_dict, solve_calibration
-from worker.pipeline.errors import CalibrationError
+from worker.pipeline.errors import CalibrationError, PipelineError
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +69,20 @@ def _video_size(session: Session, video_id: str | None) -> tuple[int, int] | Non
     return (video.width, video.height)
 
 
+def _load_and_solve(data: Mapping[str, Any], *, video_size: tuple[int, int] | None = None) -> tuple[Any, Any]:
+    """(CalibrationInput, CalibrationReport) of an engine calibration JSON from a client.
+
+    Raises:
+        Unprocessable: a file reference, or the engine's error (message and ``code`` passed through).
+    """
+    _refuse_file_references(data)
+    try:
+        ci = load_calibration(dict(data), video_size=video_size)
+        return ci, solve_calibration(ci)
+    except PipelineError as exc:
+        raise Unprocessable(str(exc), code=exc.code) from exc
+
+
 def solve(data: Mapping[str, Any], *, video_size: tuple[int, int] | None = None,
           with_overlay: bool = False) -> dict[str, Any]:
     """Solve an engine calibration JSON; returns ``report_to_dict`` (+ ``overlay`` when asked).
@@ -74,12 +93,7 @@ def solve(data: Mapping[str, Any], *, video_size: tuple[int, int] | None = None,
     Raises:
         Unprocessable: the engine's CalibrationError (message passed through) or a file reference.
     """
-    _refuse_file_references(data)
-    try:
-        ci = load_calibration(dict(data), video_size=video_size)
-        report = solve_calibration(ci)
-    except CalibrationError as exc:
-        raise Unprocessable(str(exc), code=exc.code) from exc
+    ci, report = _load_and_solve(data, video_size=video_size)
     out = report_to_dict(report)
     out["image_size"] = [int(ci.image_size[0]), int(ci.image_size[1])]
     if with_overlay:
@@ -93,6 +107,68 @@ def solve(data: Mapping[str, Any], *, video_size: tuple[int, int] | None = None,
             for i, p in enumerate(ci.points)
         ]}
     return out
+
+
+def solve_for_editor(data: Mapping[str, Any], *, lines: Sequence[Sequence[Sequence[float]]] = (),
+                     rim_radius_m: float = overlay.RIM_RADIUS_M) -> dict[str, Any]:
+    """The calibration editor's live solve: ``report_to_dict`` with each point's ``projected`` pixel
+    position, ``ok: true`` and the ``overlay`` (court ``lines``, rim, axes) in pixels.
+
+    Raises:
+        Unprocessable: as ``solve`` (too few points, collinear, left-handed, a file reference, ...).
+    """
+    ci, report = _load_and_solve(data)
+    rep = report_to_dict(report)
+    world = np.array([p.world for p in ci.points], dtype=float)
+    projected = overlay.project_world(report, ci.handedness, world)
+    for p, uv in zip(rep["points"], projected, strict=True):
+        p["projected"] = uv
+    rep["ok"] = True
+    rep["overlay"] = overlay.overlay(report, ci, lines=lines, rim_radius_m=rim_radius_m)
+    return rep
+
+
+def _intrinsics_dict(intr: Any) -> dict[str, Any]:
+    return {"model": intr.model, "fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
+            "dist": list(intr.dist), "image_size": list(intr.image_size)}
+
+
+def lens_presets_for(width: int | None, height: int | None) -> list[dict[str, Any]]:
+    """Lens presets as typed intrinsics, scaled to the video when the aspect ratio matches."""
+    out = []
+    for name in lens_presets.preset_names():
+        intr = lens_presets.get_preset(name)
+        scaled = False
+        if width and height:
+            try:
+                new = scale_intrinsics(intr, int(width), int(height))
+                scaled = new.image_size != intr.image_size
+                intr = new
+            except CalibrationError:
+                pass
+        out.append({"id": name, "label": lens_presets.DESCRIPTIONS.get(name, name), "scaled": scaled,
+                    "intrinsics": {"model": intr.model, "fx": round(intr.fx, 3), "fy": round(intr.fy, 3),
+                                   "cx": round(intr.cx, 3), "cy": round(intr.cy, 3), "dist": list(intr.dist),
+                                   "image_size": list(intr.image_size),
+                                   # how well a preset knows the focal length (the shot's sigma uses it)
+                                   "fx_sigma_rel": lens_presets.focal_sigma_rel(name), "fx_source": "preset"}})
+    return out
+
+
+def lens_from_gyroflow(profile: Mapping[str, Any], *, width: int | None = None,
+                       height: int | None = None) -> dict[str, Any]:
+    """A Gyroflow lens profile (inline JSON) as the engine's intrinsics, scaled to the video size.
+
+    Raises:
+        Unprocessable: the engine refuses the profile (its message; e.g. another aspect ratio).
+    """
+    size = (width, height) if width and height else None
+    try:
+        intr = load_gyroflow_profile(dict(profile), video_size=size)
+    except PipelineError as exc:
+        raise Unprocessable(str(exc)) from exc
+    return {**_intrinsics_dict(intr), "fx_sigma_rel": GYROFLOW_FOCAL_SIGMA_REL, "fx_source": "gyroflow",
+            "name": str(profile.get("name") or profile.get("camera_brand") or "")}
 
 
 def _row_from_report(*, name: str, video_id: str | None, data: dict[str, Any], report: Mapping[str, Any],
@@ -161,8 +237,8 @@ def get_calibration(session: Session, *, calibration_id: str) -> Calibration:
 
 
 def list_calibrations(session: Session, *, video_id: str | None = None, all_versions: bool = False,
-                      limit: int = 100, offset: int = 0) -> Sequence[Calibration]:
-    """Newest first; by default only the latest version of each lineage."""
+                      limit: int | None = 100, offset: int = 0) -> Sequence[Calibration]:
+    """Newest first; by default only the latest version of each lineage (``limit`` None: all)."""
     stmt = select(Calibration)
     if not all_versions:
         latest = (select(Calibration.lineage_id, func.max(Calibration.version).label("v"))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 from collections.abc import Iterable, Mapping, Sequence
@@ -18,6 +16,7 @@ from app.config import Settings
 from app.db import write_transaction
 from app.errors import Conflict, NotFound, Unprocessable
 from app.models import Batch, Calibration, Job, JobAttempt, JobState, Shot, Video, new_id
+from app.services import csv_export
 from worker.pipeline.options import OptionError, config_from_options
 
 log = logging.getLogger(__name__)
@@ -247,27 +246,35 @@ CSV_COLUMNS = (
 )
 
 
-def _csv_cell(value: Any) -> Any:
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str) and value[:1] in ("=", "+", "-", "@", "\t", "\r"):
-        # Spreadsheet formula injection: text cells never start with a formula character.
-        return "'" + value
-    return value
-
-
 def shots_csv(session: Session, *, job_id: str) -> str:
     """One row per shot of a job (release time, position, height, speed, angles, uncertainties)."""
     job = get_job(session, job_id=job_id)
     if job.state != JobState.SUCCEEDED:
         raise Conflict(f"job {job_id} is {job.state.value}; shots exist once it has succeeded", state=job.state.value)
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
+    rows = []
     for shot in list_shots(session, job_id=job.id):
         values = {c: getattr(shot, c) for c in CSV_COLUMNS if c != "shot_index"}
         values["shot_index"] = shot.index
-        writer.writerow([_csv_cell(values[c]) for c in CSV_COLUMNS])
-    return buf.getvalue()
+        rows.append(values)
+    return csv_export.csv_text(CSV_COLUMNS, rows, lineterminator="\n")
+
+
+def latest_jobs_by_video(session: Session, video_ids: Sequence[str]) -> dict[str, Job]:
+    """The newest job of each of these videos (videos without one are absent); ``result`` not loaded."""
+    from sqlalchemy.orm import defer
+
+    out: dict[str, Job] = {}
+    ids = list(video_ids)
+    for start in range(0, len(ids), _IN_CHUNK):
+        rows = session.scalars(select(Job).options(defer(Job.result))
+                               .where(Job.video_id.in_(ids[start:start + _IN_CHUNK]))
+                               .order_by(Job.created_at.desc())).all()
+        for j in rows:
+            out.setdefault(j.video_id, j)
+    return out
+
+
+def latest_succeeded_job(session: Session, *, video_id: str) -> Job | None:
+    """The video's most recently finished succeeded job, if any."""
+    return session.scalars(select(Job).where(Job.video_id == video_id, Job.state == JobState.SUCCEEDED)
+                           .order_by(Job.finished_at.desc())).first()

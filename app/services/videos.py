@@ -163,10 +163,15 @@ def _store_received(received: storage.ReceivedUpload, settings: Settings,
 
 def get_video(session: Session, *, video_id: str) -> Video:
     """The video or NotFound (malformed ids are simply unknown)."""
-    video = session.get(Video, video_id) if storage.is_valid_id(video_id) else None
+    video = find_video(session, video_id=video_id)
     if video is None:
         raise NotFound(f"no video {video_id!r}")
     return video
+
+
+def find_video(session: Session, *, video_id: str) -> Video | None:
+    """The video, or None when there is none with this id."""
+    return session.get(Video, video_id) if storage.is_valid_id(video_id) else None
 
 
 def list_videos(session: Session, *, player: str | None = None, limit: int = 100, offset: int = 0) -> Sequence[Video]:
@@ -217,6 +222,30 @@ def update_tags(session: Session, *, video_id: str, changes: dict[str, Any]) -> 
         if "notes" in changes:
             video.notes = _clean_text(changes["notes"] or "", MAX_NOTES_CHARS, single_line=False)
     return video
+
+
+def set_tags(session: Session, *, video_id: str, player: str | None = None, session_date: str | None = None,
+             notes: str | None = None) -> Video:
+    """The library's tag form: ``None`` leaves a tag as it is, an empty (or blank) player or date clears
+    it; ``session_date`` is ``YYYY-MM-DD``. Text is cleaned by ``update_tags`` like the REST route's.
+
+    Raises:
+        NotFound: unknown video (judged before the form's values).
+        Unprocessable: a session date that is not ``YYYY-MM-DD``.
+    """
+    get_video(session, video_id=video_id)
+    changes: dict[str, Any] = {}
+    if player is not None:
+        changes["player"] = player.strip() or None
+    if session_date is not None:
+        text = session_date.strip()
+        try:
+            changes["session_date"] = dt.date.fromisoformat(text) if text else None
+        except ValueError as exc:
+            raise Unprocessable("session date must be YYYY-MM-DD") from exc
+    if notes is not None:
+        changes["notes"] = notes
+    return update_tags(session, video_id=video_id, changes=changes)
 
 
 def delete_video(session: Session, *, video_id: str, settings: Settings) -> None:

@@ -125,7 +125,7 @@ def test_solve_refusals_are_422_with_the_engines_message(client: TestClient, poi
 def test_a_preset_carries_its_focal_tolerance_into_the_solve(client: TestClient) -> None:
     """A phone preset's focal length is known to about 10 %: the numbers the page fills in say so, and a
     solve with them reports it (typed numbers without it are 'given', a tighter 2 %)."""
-    from web.pages import _presets_for
+    from app.services.calibrations import lens_presets_for as _presets_for
     from worker.pipeline.camera import lens_presets
 
     presets = {p["id"]: p for p in _presets_for(640, 360)}
@@ -180,7 +180,7 @@ def test_templates_and_modules_have_no_inline_script_or_handlers() -> None:
         assert not re.search(r"\son[a-z]+\s*=", text), f"inline event handler in {path.name}"
         assert "|safe" not in text, f"|safe in {path.name}"
         assert "style=" not in text, f"inline style in {path.name} (CSP style-src 'self')"
-    for path in JS_DIR.glob("*.js"):
+    for path in JS_DIR.rglob("*.js"):  # the entries and pages/*.js
         assert "innerHTML" not in path.read_text(), f"{path.name} writes HTML (use textContent)"
 
 

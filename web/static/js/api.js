@@ -1,4 +1,5 @@
 // Small helpers shared by the pages: JSON fetches (with the optional bearer token), page data, toasts.
+import { jobUrl } from "./urls.js";
 
 /** The bearer token, when the server was started with MONOSHOT_API_TOKEN (kept in localStorage). */
 export function token() {
@@ -75,7 +76,7 @@ export async function pollJob(jobId, onUpdate, intervalMs = 500) {
   for (;;) {
     let job;
     try {
-      job = await getJSON(`/api/jobs/${encodeURIComponent(jobId)}`);
+      job = await getJSON(jobUrl(jobId));
     } catch (err) {
       if (err.status === 404) throw err;
       await new Promise((r) => setTimeout(r, intervalMs * 4));

@@ -1,16 +1,7 @@
 // Sign-in for a server started with MONOSHOT_API_TOKEN: keep the token in localStorage (sent as a
 // bearer header by the pages' API calls) and in a SameSite=Strict cookie (for page loads and the CSV
 // download), check it against the API, then reload the page that asked for it.
-const form = document.getElementById("login-form");
-const status = document.getElementById("login-status");
+// The page's module entry: the code is in pages/login.js.
+import { init } from "./pages/login.js";
 
-form.addEventListener("submit", async (ev) => {
-  ev.preventDefault();
-  const token = document.getElementById("token-input").value.trim();
-  if (!token) return;
-  const resp = await fetch("/api/videos", { headers: { Authorization: `Bearer ${token}` } });
-  if (resp.status === 401) { status.textContent = "That token is not accepted."; return; }
-  window.localStorage.setItem("monoshot-token", token);
-  document.cookie = `monoshot_token=${encodeURIComponent(token)}; Path=/; SameSite=Strict`;
-  window.location.reload();
-});
+init();

@@ -1,0 +1,430 @@
+// Shot review: server frames (frame-accurate), keyboard stepping, play at real speed or 1/4, the
+// tracked observations and the fitted trajectory drawn over the frame, the shot's numbers with
+// uncertainties, side and top views, and the coach's corrections (release frame, excluded detections)
+// that re-fit the shot into a new version.
+import { el, fmt, getJSON, loadImage, pageData, pollJob, releaseImage, sendJSON, toast } from "../api.js";
+import { circlePath, crosshairPath, cssScale, drawFrame, drawPolyline, drawX } from "../canvas.js";
+import { dots, extent, frame, polyline, svgEl } from "../plot.js";
+import { frameUrl, jobUrl, refitUrl, reviewDataUrl, shotExcludedUrl } from "../urls.js";
+
+/** Wire up the page (called once by the page's module entry). */
+export function init() {
+  const boot = pageData();
+  const jobId = boot.job_id;
+  const canvas = document.getElementById("review-canvas");
+  const ctx = canvas.getContext("2d");
+  const scrubber = document.getElementById("scrubber");
+  const frameLabel = document.getElementById("frame-label");
+  const shotSelect = document.getElementById("shot-select");
+  const versionSelect = document.getElementById("version-select");
+  const playBtn = document.getElementById("play");
+  const rateSel = document.getElementById("rate");
+
+  const S = {
+    data: null, video: boot.video, n: 0, cache: new Map(), shown: null,
+    shot: 0, version: 0, pendingRelease: null, pendingExcluded: new Set(),
+    playing: false, playStart: 0, playFrom: 0, lastNumbers: null,
+  };
+  const W = S.video ? S.video.width : 640;
+  const H = S.video ? S.video.height : 360;
+  const FPS = S.video ? S.video.fps : 30;
+  const LAST = S.video ? Math.max(0, S.video.frame_count - 1) : 0;
+  canvas.width = W;
+  canvas.height = H;
+  const lw = cssScale(canvas, W); // CSS pixels -> canvas pixels
+  scrubber.max = String(LAST);
+
+  // ---------------------------------------------------------------- frames
+
+  function requestFrame(n) {
+    let entry = S.cache.get(n);
+    if (!entry) {
+      entry = { img: null, ready: false };
+      const e = entry;
+      loadImage(frameUrl(S.video.id, n)).then((img) => {
+        e.img = img; e.ready = true;
+        if (n === S.n || S.playing) { S.shown = n; draw(); }
+      }).catch(() => { S.cache.delete(n); });
+      S.cache.set(n, entry);
+      if (S.cache.size > 400) {
+        const [oldest, old] = S.cache.entries().next().value;
+        if (oldest !== S.shown) { releaseImage(old.img); S.cache.delete(oldest); }
+      }
+    }
+    return entry;
+  }
+
+  function goTo(n) {
+    if (!S.video) return;
+    S.n = Math.max(0, Math.min(LAST, Math.round(n)));
+    scrubber.value = String(S.n);
+    const t = S.n / FPS;
+    frameLabel.textContent = `${S.n} (${t.toFixed(3)} s)`;
+    canvas.dataset.frame = String(S.n);
+    const entry = requestFrame(S.n);
+    if (entry.ready) { S.shown = S.n; draw(); }
+    for (let k = 1; k <= 3; k++) if (S.n + k <= LAST) requestFrame(S.n + k);
+    updateExcludeButton();
+  }
+
+  // ---------------------------------------------------------------- data
+
+  function current() {
+    const shot = S.data && S.data.shots[S.shot];
+    return shot ? shot.versions[S.version] : null;
+  }
+
+
+  function draw() {
+    const entry = S.shown !== null ? S.cache.get(S.shown) : null;
+    drawFrame(ctx, entry && entry.ready ? entry.img : null, W, H);
+    const v = current();
+    if (!v) return;
+    const excluded = S.pendingExcluded;
+    // observations: detected filled green, joined (the ball found again later, fitted by its centre)
+    // filled cyan, predicted dashed orange, excluded red cross
+    for (const o of v.observations) {
+      if (excluded.has(o.frame)) {
+        ctx.strokeStyle = "#d50000"; ctx.lineWidth = lw(2); ctx.setLineDash([]);
+        drawX(ctx, o.u, o.v, lw(4));
+      } else if (o.source === "predicted") {
+        ctx.strokeStyle = "#ff9100"; ctx.lineWidth = lw(1.5); ctx.setLineDash([lw(3), lw(2)]);
+        ctx.beginPath(); circlePath(ctx, o.u, o.v, lw(3.5)); ctx.stroke(); ctx.setLineDash([]);
+      } else {
+        ctx.fillStyle = o.joined ? "#00b8d4" : "#00c853";
+        ctx.beginPath(); circlePath(ctx, o.u, o.v, lw(2.5)); ctx.fill();
+      }
+    }
+    // fitted trajectory, projected server-side with the calibration
+    const traj = v.trajectory_uv.filter((p) => p.uv);
+    ctx.strokeStyle = "#e040fb";
+    ctx.lineWidth = lw(1.5);
+    drawPolyline(ctx, traj.map((p) => p.uv));
+    // the ball in this frame, with its measured radius
+    const here = v.observations.find((o) => o.frame === S.n);
+    if (here) {
+      ctx.strokeStyle = here.source === "predicted" ? "#ff9100" : "#00c853";
+      ctx.lineWidth = lw(1.5);
+      ctx.setLineDash(here.source === "predicted" ? [lw(4), lw(3)] : []);
+      ctx.beginPath(); circlePath(ctx, here.u, here.v, here.radius_px || lw(8)); ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    // the shooting wrist in this frame, when pose ran
+    const wrist = (v.wrist || []).find((w) => w.frame === S.n);
+    if (wrist) {
+      ctx.strokeStyle = "#00e5ff";
+      ctx.lineWidth = lw(2);
+      ctx.beginPath(); ctx.rect(wrist.u + 0.5 - lw(5), wrist.v + 0.5 - lw(5), lw(10), lw(10)); ctx.stroke();
+      ctx.fillStyle = "#00e5ff";
+      ctx.font = `${lw(12)}px sans-serif`;
+      ctx.fillText("wrist", wrist.u + lw(8), wrist.v + lw(14));
+    }
+    // release: ball centre and radius on the release frame (pending choice when the coach moved it)
+    const relFrame = S.pendingRelease ?? v.numbers.release_frame;
+    const m = v.release_marker;
+    if (relFrame !== null && relFrame !== undefined) {
+      const obs = v.observations.find((o) => o.frame === relFrame);
+      const uv = obs ? [obs.u, obs.v] : (m && m.fitted_uv);
+      const r = (obs && obs.radius_px) || (m && m.fitted_radius_px) || 10;
+      if (uv) {
+        const onFrame = S.n === relFrame;
+        ctx.strokeStyle = "#ffd600";
+        ctx.lineWidth = lw(onFrame ? 3 : 1.5);
+        ctx.beginPath(); circlePath(ctx, uv[0], uv[1], onFrame ? r : lw(6)); ctx.stroke();
+        if (onFrame) {
+          ctx.beginPath();
+          crosshairPath(ctx, uv[0], uv[1], lw(6));
+          ctx.stroke();
+          ctx.fillStyle = "#ffd600";
+          ctx.font = `bold ${lw(14)}px sans-serif`;
+          ctx.fillText(`release (frame ${relFrame}, r ${fmt(r, 1)} px)`, uv[0] + r + lw(6), uv[1]);
+        }
+      }
+    }
+  }
+
+  function numberRows(v) {
+    const n = v.numbers, u = n.uncertainty || {}, f = n.fit || {};
+    // Small uncertainties get one more decimal so "± 0.0" never hides a real, small figure.
+    const pm = (val, unc, d, unit) => {
+      const has = unc !== null && unc !== undefined;
+      const dd = has && unc > 0 && unc < 0.5 * 10 ** -d ? d + 1 : d;
+      return `${fmt(val, dd)}${has ? ` ± ${fmt(unc, dd)}` : ""} ${unit}`;
+    };
+    const pos = n.release_position_m;
+    const punc = u.position_m || [];
+    return [
+      ["speed", "Release speed", pm(n.speed_mps, u.speed_mps, 2, "m/s")],
+      ["elevation", "Elevation angle", pm(n.elevation_deg, u.elevation_deg, 1, "deg")],
+      ["azimuth", "Azimuth", pm(n.azimuth_deg, u.azimuth_deg, 1, "deg")],
+      ["height", "Release height", pm(n.release_height_m, punc[1], 2, "m")],
+      ["position", "Release position X, Y, Z", pos ? `${pos.map((q) => fmt(q, 2)).join(", ")} m` : "–"],
+      ["release", "Release frame / time", `${n.release_frame ?? "–"} / ${fmt(n.release_time_s, 3)} s`],
+      ["release-method", "Release found by", `${n.release_method || "–"}${n.release_confidence !== undefined && n.release_confidence !== null ? ` (confidence ${fmt(n.release_confidence, 2)})` : ""}`],
+      ["entry", "Entry angle at the rim", n.entry_angle_deg === null || n.entry_angle_deg === undefined ? "– (no rim in the calibration)" : `${fmt(n.entry_angle_deg, 1)} deg`],
+      ["apex", "Apex height", n.apex_height_m === null || n.apex_height_m === undefined ? "–" : `${fmt(n.apex_height_m, 2)} m`],
+      ["fit", "Fit", `${f.method || "–"}, residual ${fmt(f.rmse_px, 2)} px, ${f.n_points ?? "–"} points`],
+    ];
+  }
+
+  function renderNumbers() {
+    const v = current();
+    const tbody = document.querySelector("#numbers tbody");
+    tbody.replaceChildren();
+    if (!v) { tbody.append(el("tr", {}, "No shot in this clip.")); return; }
+    const before = S.lastNumbers;
+    const now = {};
+    for (const [key, label, text] of numberRows(v)) {
+      const td = el("td", { id: `num-${key}` }, text);
+      if (before && before[key] !== undefined && before[key] !== text) td.classList.add("changed");
+      now[key] = text;
+      const tr = el("tr");
+      tr.append(el("th", { scope: "row" }, label), td);
+      tbody.append(tr);
+    }
+    S.lastNumbers = now;
+    const note = document.getElementById("version-note");
+    const c = v.correction;
+    note.textContent = v.version === 1 ? "Version 1: as analysed." :
+      `Version ${v.version}: re-fit by the coach${c && c.release_frame !== null && c.release_frame !== undefined ? `, release frame ${c.release_frame}` : ""}${c && c.excluded_frames && c.excluded_frames.length ? `, excluded ${c.excluded_frames.join(", ")}` : ""}. Earlier versions are kept.`;
+    const ul = document.getElementById("warnings");
+    ul.replaceChildren(...[...(S.data.warnings || []), ...(v.warnings || [])].map((w) => el("li", {}, w)));
+  }
+
+  const excludedBox = document.getElementById("shot-excluded");
+  function latestOfShot() {
+    const shot = S.data && S.data.shots[S.shot];
+    return shot ? shot.versions[shot.versions.length - 1] : null;
+  }
+  excludedBox.addEventListener("change", async () => {
+    const latest = latestOfShot();
+    if (!latest) return;
+    try {
+      const res = await sendJSON("POST", shotExcludedUrl(latest.shot_id, excludedBox.checked), {});
+      latest.excluded = res.excluded;
+      toast(res.excluded ? "This shot is left out of session summaries." : "This shot counts in session summaries again.");
+    } catch (err) {
+      excludedBox.checked = !excludedBox.checked;
+      toast(`Not changed: ${err.message}`);
+    }
+  });
+
+  function renderPending() {
+    const v = current();
+    document.getElementById("pending-release").textContent = S.pendingRelease ?? (v ? v.numbers.release_frame : "–");
+    document.getElementById("pending-excluded").textContent = S.pendingExcluded.size ? [...S.pendingExcluded].sort((a, b) => a - b).join(", ") : "none";
+    updateExcludeButton();
+  }
+
+  function updateExcludeButton() {
+    const b = document.getElementById("toggle-exclude");
+    const on = S.pendingExcluded.has(S.n);
+    b.setAttribute("aria-pressed", on ? "true" : "false");
+    b.textContent = on ? "Include this detection again (X)" : "Exclude this detection (X)";
+  }
+
+  // ---------------------------------------------------------------- plots
+
+  function plotViews() {
+    const v = current();
+    const side = document.getElementById("side-view");
+    const top = document.getElementById("top-view");
+    if (!v || !v.trajectory_world.length) { side.replaceChildren(); top.replaceChildren(); return; }
+    const P = v.trajectory_world;
+    const rim = S.data.rim, board = S.data.board;
+    const xs = P.map((p) => p[0]), ys = P.map((p) => p[1]), zs = P.map((p) => p[2]);
+    if (rim) { xs.push(rim.center_m[0] + 0.3, rim.center_m[0] - 0.3); ys.push(rim.center_m[1]); zs.push(rim.center_m[2] + 0.3, rim.center_m[2] - 0.3); }
+    if (board) for (const c of board) { xs.push(c[0]); ys.push(c[1]); zs.push(c[2]); }
+    ys.push(0);
+    const rel = v.numbers.release_position_m;
+
+    const a = frame(side, { xDomain: extent(xs, 0.08), yDomain: extent(ys, 0.08), equal: true,
+      xLabel: "X toward the basket (m)", yLabel: "height Y (m)" });
+    a.g.append(svgEl("line", { x1: a.x(Math.min(...xs)), x2: a.x(Math.max(...xs)), y1: a.y(0), y2: a.y(0), class: "floor" }));
+    polyline(a, P.map((p) => [p[0], p[1]]), "traj");
+    if (rim) {
+      const [rx, ry] = rim.center_m;
+      a.g.append(svgEl("line", { x1: a.x(rx - rim.radius_m), x2: a.x(rx + rim.radius_m), y1: a.y(ry), y2: a.y(ry), class: "rim" }));
+    }
+    if (board) {
+      const bx = board[0][0];
+      a.g.append(svgEl("line", { x1: a.x(bx), x2: a.x(bx), y1: a.y(Math.min(...board.map((c) => c[1]))), y2: a.y(Math.max(...board.map((c) => c[1]))), class: "board" }));
+    }
+    if (rel) dots(a, [[rel[0], rel[1]]], "release", 6, ["release"]);
+
+    const b = frame(top, { xDomain: extent(xs, 0.08), yDomain: extent(zs, 0.3), equal: true,
+      xLabel: "X toward the basket (m)", yLabel: "Z, shooter's right (m)" });
+    polyline(b, P.map((p) => [p[0], p[2]]), "traj");
+    if (rim) {
+      const [rx, , rz] = rim.center_m;
+      const circ = [];
+      for (let k = 0; k <= 36; k++) circ.push([rx + rim.radius_m * Math.cos((k * Math.PI) / 18), rz + rim.radius_m * Math.sin((k * Math.PI) / 18)]);
+      polyline(b, circ, "rim");
+    }
+    if (board) {
+      const bx = board[0][0];
+      b.g.append(svgEl("line", { x1: b.x(bx), x2: b.x(bx), y1: b.y(Math.min(...board.map((c) => c[2]))), y2: b.y(Math.max(...board.map((c) => c[2]))), class: "board" }));
+    }
+    if (rel) dots(b, [[rel[0], rel[2]]], "release", 6, ["release"]);
+  }
+
+  // ---------------------------------------------------------------- selection
+
+  function selectShot(i, versionIndex = null) {
+    S.shot = i;
+    const shot = S.data.shots[i];
+    versionSelect.replaceChildren(...shot.versions.map((v, k) => el("option", { value: k }, v.version === 1 ? "v1 (original)" : `v${v.version} (re-fit)`)));
+    selectVersion(versionIndex ?? shot.versions.length - 1);
+  }
+
+  function selectVersion(k) {
+    S.version = k;
+    versionSelect.value = String(k);
+    const v = current();
+    S.pendingRelease = null;
+    S.pendingExcluded = new Set(v ? v.excluded_frames : []);
+    const latest = latestOfShot();
+    excludedBox.checked = Boolean(latest && latest.excluded);
+    renderNumbers();
+    renderPending();
+    plotViews();
+    draw();
+  }
+
+  shotSelect.addEventListener("change", () => { S.lastNumbers = null; selectShot(Number(shotSelect.value)); goToRelease(); });
+  versionSelect.addEventListener("change", () => selectVersion(Number(versionSelect.value)));
+
+  function goToRelease() { const v = current(); if (v && v.numbers.release_frame !== null) goTo(v.numbers.release_frame); }
+
+  // ---------------------------------------------------------------- corrections
+
+  function setRelease() {
+    if (!current()) return;
+    S.pendingRelease = S.n;
+    renderPending(); draw();
+    toast(`Release set to frame ${S.n}: press Re-fit.`);
+  }
+  function toggleExclude() {
+    const v = current();
+    if (!v) return;
+    if (!v.observations.some((o) => o.frame === S.n)) { toast("No detection in this frame."); return; }
+    if (S.pendingExcluded.has(S.n)) S.pendingExcluded.delete(S.n); else S.pendingExcluded.add(S.n);
+    renderPending(); draw();
+  }
+
+  async function refit() {
+    const v = current();
+    if (!v) return;
+    const out = document.getElementById("refit-status");
+    const btn = document.getElementById("refit");
+    btn.disabled = true;
+    out.textContent = "re-fitting…";
+    try {
+      const res = await sendJSON("POST", refitUrl(jobId, v.index), {
+        version: v.version, release_frame: S.pendingRelease, excluded_frames: [...S.pendingExcluded] });
+      await load();
+      const shotIdx = S.data.shots.findIndex((s) => s.index === v.index);
+      const k = S.data.shots[shotIdx].versions.findIndex((q) => q.version === res.version);
+      shotSelect.value = String(shotIdx);
+      selectShot(shotIdx, k);
+      out.textContent = `Version ${res.version} stored: ${fmt(res.speed_mps, 2)} m/s, ${fmt(res.elevation_deg, 1)} deg.`;
+    } catch (err) {
+      out.textContent = `Re-fit failed: ${err.message}`;
+    } finally {
+      btn.disabled = false;
+    }
+  }
+
+  document.getElementById("set-release").addEventListener("click", setRelease);
+  document.getElementById("toggle-exclude").addEventListener("click", toggleExclude);
+  document.getElementById("refit").addEventListener("click", refit);
+  document.getElementById("goto-release").addEventListener("click", goToRelease);
+
+  // ---------------------------------------------------------------- playback and keys
+
+  function tick(now) {
+    if (!S.playing) return;
+    const rate = Number(rateSel.value);
+    const target = S.playFrom + Math.floor(((now - S.playStart) / 1000) * FPS * rate);
+    if (target >= LAST) { goTo(LAST); stop(); return; }
+    if (target !== S.n) goTo(target); // frames that arrive late are skipped, so time stays real
+    requestAnimationFrame(tick);
+  }
+  function play() {
+    if (S.n >= LAST) goTo(0);
+    S.playing = true; S.playFrom = S.n; S.playStart = performance.now();
+    playBtn.textContent = "Pause"; playBtn.setAttribute("aria-pressed", "true");
+    requestAnimationFrame(tick);
+  }
+  function stop() { S.playing = false; playBtn.textContent = "Play"; playBtn.setAttribute("aria-pressed", "false"); }
+  playBtn.addEventListener("click", () => (S.playing ? stop() : play()));
+  rateSel.addEventListener("change", () => { if (S.playing) { stop(); play(); } });
+  document.getElementById("prev").addEventListener("click", () => goTo(S.n - 1));
+  document.getElementById("next").addEventListener("click", () => goTo(S.n + 1));
+  document.getElementById("prev10").addEventListener("click", () => goTo(S.n - 10));
+  document.getElementById("next10").addEventListener("click", () => goTo(S.n + 10));
+  scrubber.addEventListener("input", () => goTo(Number(scrubber.value)));
+
+  document.addEventListener("keydown", (ev) => {
+    const t = ev.target;
+    if (t && (t.tagName === "INPUT" && t.type !== "range" || t.tagName === "SELECT" || t.tagName === "TEXTAREA")) return;
+    const step = ev.shiftKey ? 10 : 1;
+    switch (ev.key) {
+      case "ArrowRight": ev.preventDefault(); stop(); goTo(S.n + step); break;
+      case "ArrowLeft": ev.preventDefault(); stop(); goTo(S.n - step); break;
+      case "Home": ev.preventDefault(); goTo(0); break;
+      case "End": ev.preventDefault(); goTo(LAST); break;
+      case " ": if (t && t.tagName === "BUTTON") return; ev.preventDefault(); S.playing ? stop() : play(); break;
+      case "r": case "R": setRelease(); break;
+      case "x": case "X": toggleExclude(); break;
+      default:
+    }
+  });
+  window.addEventListener("resize", draw);
+
+  // ---------------------------------------------------------------- start
+
+  async function load() {
+    S.data = await getJSON(reviewDataUrl(jobId));
+    shotSelect.replaceChildren(...S.data.shots.map((s, i) => el("option", { value: i }, `Shot ${s.index + 1}`)));
+    document.getElementById("job-state").textContent = S.data.job.state;
+  }
+
+  async function start() {
+    const prog = document.getElementById("job-progress");
+    let job = await getJSON(jobUrl(jobId));
+    if (job.state !== "succeeded") {
+      prog.hidden = false;
+      job = await pollJob(jobId, (j) => {
+        prog.querySelector("progress").value = j.progress || 0;
+        prog.querySelector(".stage").textContent = `${j.state}${j.stage ? `: ${j.stage}` : ""}`;
+        document.getElementById("job-state").textContent = j.state;
+      });
+      prog.hidden = true;
+      if (job.state !== "succeeded") {
+        const e = document.getElementById("job-error");
+        e.hidden = false;
+        e.textContent = `The analysis ${job.state}: ${job.error || "no result"}`;
+        goTo(0);
+        canvas.dataset.ready = "1";
+        return;
+      }
+    }
+    await load();
+    canvas.dataset.shots = String(S.data.shots.length);
+    if (!S.data.shots.length) {
+      document.querySelector("#numbers tbody").replaceChildren(el("tr", {}, el("td", {}, "No shot was found in this clip.")));
+      document.getElementById("warnings").replaceChildren(...(S.data.warnings || []).map((w) => el("li", {}, w)));
+      goTo(0);
+      canvas.dataset.ready = "1";
+      return;
+    }
+    const m = /^#shot-(\d+)$/.exec(window.location.hash);
+    const want = m ? S.data.shots.findIndex((s) => s.index === Number(m[1])) : 0;
+    selectShot(Math.max(0, want));
+    shotSelect.value = String(Math.max(0, want));
+    goToRelease();
+    canvas.dataset.ready = "1";
+  }
+  start().catch((err) => toast(`Could not load the review: ${err.message}`));
+}
