@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from dataclasses import replace  # noqa: E402
 
 from worker.pipeline.analyze import (  # noqa: E402
+    ball_radius_at_rim_px,
     build_document,
     config_from_options,
     prepare_calibration,
@@ -49,6 +50,7 @@ from worker.pipeline.types import (  # noqa: E402
     PipelineConfig,
     ShotFit,
 )
+from worker.pipeline.video import decode as video  # noqa: E402
 from worker.synth import clip as synth  # noqa: E402
 from worker.validation import gt_release, metrics, truth_io, validate  # noqa: E402
 
@@ -229,9 +231,11 @@ def run_scene(scene_path: str, gt_fit: str = "free") -> dict[str, Any]:
     # Both methods share one decode + tracking pass (they differ only in the 3D fit); the tracking
     # time is reported once. `monoshot analyze` runs exactly these two calls.
     t1 = time.perf_counter()
-    info, observations = track_clip(clip_dir / "clip.mp4", config_from_options({}))
-    out["track_s"] = time.perf_counter() - t1
+    info = video.probe(clip_dir / "clip.mp4")
     ci, report = prepare_calibration(calib, (info.width, info.height))
+    info, observations = track_clip(clip_dir / "clip.mp4", config_from_options({}), info=info,
+                                 radius_prior_px=ball_radius_at_rim_px(ci, report, config_from_options({})))
+    out["track_s"] = time.perf_counter() - t1
     gt_params = gt_release.GtReleaseParams(fit_model=gt_fit)
     gt_shots = gt_release.find_gt_releases(truth_io.regrid(truth), gt_params)
     for method in METHODS:

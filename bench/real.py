@@ -141,8 +141,10 @@ def analyze_diagnostic(clip: Path, calib: Path, overrides: dict[str, Any]) -> tu
 def analyze_shipped(clip: Path, calib: Path) -> tuple[dict[str, Any], list]:
     """``monoshot analyze`` (default options), keeping the tracked observations for the overlays."""
     config = PipelineConfig()
-    info, obs = analyze.track_clip(clip, config)
+    info = video.probe(clip)
     ci, report = analyze.prepare_calibration(str(calib), (info.width, info.height))
+    info, obs = analyze.track_clip(clip, config, info=info,
+                                radius_prior_px=analyze.ball_radius_at_rim_px(ci, report, config))
     doc = analyze.build_document(info, ci, report, obs, config)
     # the same as analyze_video (which re-tracks): checked so this script never drifts from it
     return doc, obs
