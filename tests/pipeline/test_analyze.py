@@ -167,3 +167,33 @@ def test_a_missing_pose_model_fails_before_decoding(rendered, tmp_path: Path) ->
     out = rendered("test_small")
     with pytest.raises(PipelineError, match="not found"):
         analyze(out, pose_model=str(tmp_path / "absent.onnx"))
+
+
+def test_a_clip_sped_up_2x_is_measured_in_real_time(rendered, tmp_path: Path) -> None:
+    """An edited clip that plays twice as fast as life (every frame kept, timestamps halved): its ball
+    falls at 4 g in the file's time. The engine measures that from the flight, tracks it again in real
+    time and says so; the shot's figures are those of the original clip."""
+    import subprocess
+
+    from tests.pipeline.video_helpers import FFMPEG
+
+    out = rendered("test_small_court")
+    fast = tmp_path / "fast.mp4"
+    subprocess.run([FFMPEG, "-v", "error", "-y", "-itsscale", "0.5", "-i", str(out / "clip.mp4"), "-c", "copy",
+                    str(fast)], check=True, timeout=60)
+    calib = json.loads((out / "calibration.json").read_text())
+    normal = analyze(out)
+    doc = analyze_video(fast, calib, config_from_options({}))
+    assert normal["video"]["time_scale"] == 1.0
+    assert doc["video"]["time_scale"] == 2.0
+    assert abs(doc["video"]["fps"] - 2 * normal["video"]["fps"]) < 1e-6  # the file's own rate
+    assert any("2x faster than real time" in w for w in doc["warnings"]), doc["warnings"]
+    assert len(doc["shots"]) == len(normal["shots"]) == 1, doc["warnings"]
+    a, b = doc["shots"][0], normal["shots"][0]
+    assert a["release"]["frame"] == b["release"]["frame"]
+    assert abs(a["release"]["time_s"] - b["release"]["time_s"]) < 1e-6
+    assert abs(a["speed_mps"] - b["speed_mps"]) < 0.02
+    assert abs(a["elevation_deg"] - b["elevation_deg"]) < 0.2
+    # told that the clip is real time, the engine finds no shot in it (its balls fall at 4 g)
+    forced = analyze_video(fast, calib, config_from_options({"time_scale": 1}))
+    assert forced["video"]["time_scale"] == 1.0 and not forced["shots"]

@@ -32,6 +32,7 @@ from worker.pipeline.result.build import shot_document
 from worker.pipeline.result.schema import SCHEMA
 from worker.pipeline.shots import decide, join
 from worker.pipeline.shots.flight_fit import fit_flight
+from worker.pipeline.track import time_scale
 from worker.pipeline.track import tracker as track
 from worker.pipeline.types import (
     CalibrationInput,
@@ -287,31 +288,85 @@ def _shot_document(shot: dict[str, Any], rel: Release, own_obs: tuple[Observatio
         _mirror_z(shot)
     return shot
 
+def ball_radius_at_rim_px(ci: CalibrationInput, report: CalibrationReport, config: PipelineConfig) -> float | None:
+    """The apparent radius (pixels) a ball has at the rim centre, when the calibration names the rim.
+
+    A shot flies toward the rim, so its ball is about this size for much of its flight (within the
+    detector's 0.75-1.33 size band while its distance to the camera is within a third of the rim's).
+    None when the calibration has no rim point or the rim is behind the camera.
+    """
+    rim = _rim_point(ci)
+    if rim is None:
+        return None
+    depth = float(report.pose.to_camera(rim.reshape(1, 3))[0, 2])
+    if not depth > 0.0:
+        return None
+    return float(report.pose.intrinsics.fx) * 0.5 * config.ball_diameter_m / depth
+
+
 def track_clip(video_path: str | Path, config: PipelineConfig, progress: Progress | None = None,
-               info: VideoInfo | None = None) -> tuple[VideoInfo, list[Observation]]:
-    """Probe (unless ``info`` is that probe already), decode and track the ball through a whole clip."""
+               info: VideoInfo | None = None, radius_prior_px: float | None = None
+               ) -> tuple[VideoInfo, list[Observation]]:
+    """Probe (unless ``info`` is that probe already), decode and track the ball through a whole clip.
+
+    ``radius_prior_px``: the ball's apparent radius the calibration expects (``ball_radius_at_rim_px``),
+    handed to a detector that can use it (the classic detector's colourless path); None: none.
+    """
     path = Path(video_path)
     if info is None:
         if not path.is_file():
             raise PipelineError(f"video not found: {path}", code="source_missing")
         info = video.probe(path)
-    detector = detect.make_detector(config, (info.width, info.height))
-    observations = track.track_video(video.iter_frames(path), detector, config, progress=progress,
-                                     frame_count=info.frame_count if info.frame_count > 0 else None)
+    forced = config.time_scale
+    factor = 1.0 if forced is None else float(forced)
+    observations = _track_pass(path, info, config, factor, progress, radius_prior_px)
+    if forced is None:
+        # A clip that plays faster or slower than life (edited: its balls fall at 4 g when sped up 2x)
+        # is tracked again in real time: the tracker's motion model and the splitter expect g.
+        ts = time_scale.estimate_time_scale(observations, config, info.fps_float)
+        log.info("%s: time scale ratio %.2f over %d windows on %d tracks -> x%g", path.name, ts.ratio,
+                 ts.n_windows, ts.n_tracks, ts.factor)
+        if ts.corrected:
+            factor = ts.factor
+            observations = _track_pass(path, info, config, factor, None, radius_prior_px)
+    if factor != 1.0:
+        info, _ = time_scale.rescaled(info, [], factor)
     return info, observations
+
+
+def _track_pass(path: Path, info: VideoInfo, config: PipelineConfig, factor: float,
+                progress: Progress | None, radius_prior_px: float | None) -> list[Observation]:
+    """One decode + tracking pass with frame times multiplied by ``factor`` (real time)."""
+    detector = detect.make_detector(config, (info.width, info.height))
+    if radius_prior_px is not None and hasattr(detector, "radius_prior_px"):
+        detector.radius_prior_px = float(radius_prior_px)
+    frames = video.iter_frames(path)
+    if factor != 1.0:
+        frames = ((i, t * factor, f) for i, t, f in frames)
+    return track.track_video(frames, detector, config, progress=progress,
+                             frame_count=info.frame_count if info.frame_count > 0 else None)
 
 
 def build_document(info: VideoInfo, ci: CalibrationInput, report: CalibrationReport,
                    observations: list[Observation], config: PipelineConfig,
                    progress: Progress | None = None, pose_estimator: pose.PoseEstimator | None = None,
                    read_frame: Callable[[int], np.ndarray] | None = None) -> dict[str, Any]:
-    """From tracked observations to the result document (cheap: the fit stage only)."""
+    """From tracked observations to the result document (cheap: the fit stage only).
+
+    ``info`` and ``observations`` in real time (``track_clip`` puts a clip that plays faster or slower
+    than life back in real time and says so in ``info.time_scale``).
+    """
+    file_fps = time_scale.file_rate(info)
+    scale_warning = (time_scale.warning(info.time_scale, measured=config.time_scale is None)
+                     if info.time_scale != 1.0 else None)
     fps = info.fps_float
     flights = track.split_flights(observations, config, fps)
     log.info("%d observations, %d candidate flights", len(observations), len(flights))
     shots, warnings = analyze_flights(flights, report, ci, config, fps, progress=progress,
                                       pose_estimator=pose_estimator, read_frame=read_frame,
                                       observations=observations)
+    if scale_warning:
+        warnings.insert(0, scale_warning)
     if not shots:
         warnings.append("no shot found: check that the ball is visible and the camera is fixed")
     calib_doc = calib_mod.report_to_dict(report)
@@ -320,9 +375,9 @@ def build_document(info: VideoInfo, ci: CalibrationInput, report: CalibrationRep
                                "dist": list(intr.dist), "image_size": list(intr.image_size)}
     return {
         "schema": SCHEMA,
-        "video": {"fps": round(fps, 6), "fps_fraction": f"{info.fps.numerator}/{info.fps.denominator}",
+        "video": {"fps": round(float(file_fps), 6), "fps_fraction": f"{file_fps.numerator}/{file_fps.denominator}",
                   "frame_count": info.frame_count, "width": info.width, "height": info.height,
-                  "duration_s": round(info.duration_s, 6)},
+                  "duration_s": round(info.duration_s / info.time_scale, 6), "time_scale": info.time_scale},
         "calibration": calib_doc,
         "options": options_doc(config),
         "shots": shots,
@@ -376,8 +431,8 @@ def analyze_video(video_path: str | Path, calibration: Mapping[str, Any] | str |
     if estimator is not None:
         # Fail before decoding the whole clip when the release model is missing or broken.
         release_net.load_release_net(config.release_model)
-    _, observations = track_clip(path, config, progress=_scaled_progress(progress, 0.02, _DETECT_SHARE),
-                                 info=info)
+    info, observations = track_clip(path, config, progress=_scaled_progress(progress, 0.02, _DETECT_SHARE),
+                                 info=info, radius_prior_px=ball_radius_at_rim_px(ci, report, config))
     doc = build_document(info, ci, report, observations, config,
                          progress=_scaled_progress(progress, _DETECT_SHARE, 1.0), pose_estimator=estimator,
                          read_frame=video.FrameWindow(path) if estimator else None)

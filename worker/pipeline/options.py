@@ -79,6 +79,7 @@ RANGES: dict[str, Range] = {
     "min_flight_frames": Range(3, 100_000, unit="frames; a fit needs 3"),
     "ball_diameter_m": Range(0, 1, lo_open=True, unit="metres"),
     "rolling_shutter_readout_s": Range(0, 0.1, hi_open=True, unit="seconds"),
+    "time_scale": Range(0.01, 100, unit="real seconds per second of the clip; 2: it plays twice as fast as life"),
     "physics.mass_kg": Range(0, 10, lo_open=True, unit="kg"),
     "physics.radius_m": Range(0, 0.5, lo_open=True, unit="metres"),
     "physics.cd": Range(0, 2, unit="drag coefficient"),

@@ -166,6 +166,9 @@ class VideoInfo:
         duration_s: seconds.
         rotation_deg: rotation metadata (0, 90, 180, 270) applied when decoding.
         codec: codec name as reported by the decoder.
+        time_scale: real seconds per second of the file (1: it plays at the speed of life). An
+            analysis of a clip that plays 2x fast carries 2 here, with ``fps`` and ``duration_s`` in
+            real time (half and twice the file's), so that ``time_s = frame / fps`` stays true.
     """
 
     fps: Fraction
@@ -175,6 +178,7 @@ class VideoInfo:
     duration_s: float
     rotation_deg: int = 0
     codec: str = ""
+    time_scale: float = 1.0
 
     @property
     def fps_float(self) -> float:
@@ -360,6 +364,8 @@ class PipelineConfig:
         pose_model: a YOLOv8-pose ONNX path, or ``blazepose`` for the built-in offline backend
             (``monoshot models install --pose``); None: no pose, release from the ball alone.
         release_model: ReleaseRelationNet ONNX used with pose (None: the shipped default).
+        time_scale: real seconds per second of the clip (2: it plays twice as fast as life, 1: real
+            time); None: measured from the ball's fall (``track.time_scale``).
     """
 
     method: FitMethod = "reprojection"
@@ -376,3 +382,4 @@ class PipelineConfig:
     ball_diameter_m: float = 0.24
     rolling_shutter_readout_s: float | None = None
     release_model: str | None = None
+    time_scale: float | None = None

@@ -110,6 +110,11 @@ class ClassicBallDetector:
         self._frames_seen = 0
         #: apparent radius of the balls being tracked (set by the tracker; None = unknown)
         self.radius_hint_px: float | None = None
+        #: apparent radius of a ball at the hoop, from the calibration (set by the engine; None =
+        #: unknown): the colourless full-frame path also looks for lone disks of this size, so a ball
+        #: the colour gate never passes (dull brown-grey against the sky) is found before any track is
+        #: confirmed, or while the confirmed tracks are other things (a head, a shoe)
+        self.radius_prior_px: float | None = None
 
     # -- public -----------------------------------------------------------------------------------
 
@@ -184,7 +189,7 @@ class ClassicBallDetector:
         if hint is not None and not full and self.params.contrast_path and self.radius_hint_px \
                 and hint[2] >= 0.6 * self.radius_hint_px and not any(self._fits_hint(d, hint) for d in dets):
             dets = self._with_contrast(frame_bgr, dets, seeds, colour, fg, (x0, y0), hint)
-        if full and self.params.contrast_path and self.radius_hint_px:
+        if full and self.params.contrast_path and (self.radius_hint_px or self.radius_prior_px):
             dets = self._with_lone_discs(frame_bgr, dets, colour, fg)
         if full:
             self._update_background(small, None)
@@ -464,16 +469,16 @@ class ClassicBallDetector:
         free = p.max_candidates - len(dets)
         if free <= 0:
             return list(dets)
-        r_h = float(self.radius_hint_px or 0.0)
+        sizes = [float(r) for r in (self.radius_hint_px, self.radius_prior_px) if r]
         lo, hi = p.contrast_radius_range
         # the outlines of the moving blobs (15x cheaper than labelling them): a ball is a blob one
         # ball wide and high that its disk fills
         contours, _ = cv2.findContours(fg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        d_lo, d_hi = 2.0 * lo * r_h / s - 1.0, 2.0 * hi * r_h / s + 1.0
+        boxes = [(2.0 * lo * r_h / s - 1.0, 2.0 * hi * r_h / s + 1.0) for r_h in sizes]
         cands: list[tuple[float, float, float, float]] = []  # (fill, u0, v0, r0) full-frame pixels
         for c in contours:
             bx, by, bw, bh = cv2.boundingRect(c)
-            if not (d_lo <= bw <= d_hi and d_lo <= bh <= d_hi):
+            if not any(d_lo <= bw <= d_hi and d_lo <= bh <= d_hi for d_lo, d_hi in boxes):
                 continue
             # the outline runs through the edge pixels' centres: a disk of w pixels encloses
             # pi/4 (w - 1)^2
@@ -489,7 +494,7 @@ class ClassicBallDetector:
             if det is None:
                 continue
             u, v, r, quality = det
-            if quality < p.lone_min_quality or not (lo * r_h <= r <= hi * r_h):
+            if quality < p.lone_min_quality or not any(lo * r_h <= r <= hi * r_h for r_h in sizes):
                 continue
             cf, mf = self._support(colour, fg, (u, v), r)
             if mf < p.lone_min_motion or cf > p.lone_max_colour:
