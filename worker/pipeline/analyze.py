@@ -72,6 +72,11 @@ def _rim_point(ci: CalibrationInput) -> np.ndarray | None:
     return None
 
 
+def _rim_height(rim: np.ndarray | None) -> float | None:
+    """The rim centre's height (Y, metres) when the calibration names the rim."""
+    return None if rim is None else float(rim[1])
+
+
 def _mirror_z(doc_shot: dict[str, Any]) -> None:
     """Report a shot in a left-handed user frame: flip Z of every position/velocity, negate azimuth."""
 
@@ -226,7 +231,7 @@ def _decided_fit(flight: Flight, rel: Release, report: CalibrationReport, ci: Ca
         warnings.append(f"flight at frame {flight.start_frame} skipped: {exc}")
         return None
     shot = shot_document(shot_fit, report.pose, frames, fps, rim=rim, release=rel)
-    reason = decide.plausible(shot) or decide.bounce_reason(flight, rel)
+    reason = decide.plausible(shot, _rim_height(rim)) or decide.bounce_reason(flight, rel)
     if reason is not None:
         warnings.append(f"flight at frames {flight.start_frame}-{flight.end_frame} is not a shot: {reason}")
         return None
@@ -244,7 +249,7 @@ def _with_later_part(flight: Flight, rel: Release, shot_fit: ShotFit, shot: dict
     if joined:
         frames_j = np.arange(rel.frame, flight_j.end_frame + 1)
         shot_j = shot_document(fit_j, report.pose, frames_j, fps, rim=rim, release=rel)
-        if decide.plausible(shot_j) is None:
+        if decide.plausible(shot_j, _rim_height(rim)) is None:
             return flight_j, fit_j, shot_j, frames_j, joined
     return flight, shot_fit, shot, frames, []
 

@@ -1,8 +1,9 @@
 """The shot decision: which fitted flights are reported as shots (docs/engine.md, shot decision).
 
 A flight is a shot only when its reprojection fit is ballistic, its speed is plausible, it leaves
-upward, its start is not a bounce (:func:`bounce_reason`) and it does not overlap another shot's track
-(:func:`drop_overlapping`); every dropped flight gives a warning.
+upward, it rises to the rim's height when the calibration names the rim, its start is not a bounce
+(:func:`bounce_reason`) and it does not overlap another shot's track (:func:`drop_overlapping`); every
+dropped flight gives a warning.
 """
 
 from __future__ import annotations
@@ -24,10 +25,21 @@ MAX_RMSE_PX = 6.0
 # A shot leaves the hand upward (set shots 45-58 deg, line drives above 25): a fitted "release" pointing
 # at the floor is a ball falling off the rim or the board.
 _MIN_ELEVATION_DEG = 10.0
+#: A shot is aimed at a ring 3.05 m up and enters it from above: a ball whose fitted flight peaks
+#: this far below the rim's height is a dribble, a toss, a pass or a ball bounced up from the floor.
+#: The margin covers a weak calibration's height error (the apex of a shot that just reaches the
+#: ring; on the real clips, shots peak 0.6-2 m above the rim, tosses and bounces 0.8-1.6 m below).
+APEX_BELOW_RIM_M = 0.5
 
 
-def plausible(shot: dict[str, Any]) -> str | None:
-    """None when the fitted flight looks like a shot, else the reason it was dropped."""
+def plausible(shot: dict[str, Any], rim_height_m: float | None = None) -> str | None:
+    """None when the fitted flight looks like a shot, else the reason it was dropped.
+
+    Args:
+        shot: the shot's document (speed, elevation, fit residual, apex height).
+        rim_height_m: the rim centre's height in the calibration's frame (None: no rim named, the
+            apex is not judged).
+    """
     speed = shot.get("speed_mps")
     rmse = shot.get("fit", {}).get("rmse_px")
     if speed is None or not math.isfinite(speed):
@@ -39,6 +51,11 @@ def plausible(shot: dict[str, Any]) -> str | None:
         return f"it leaves at {elevation:.0f} deg (falling, not shot upward)"
     if rmse is not None and rmse > MAX_RMSE_PX:
         return f"the flight is not ballistic (fit residual {rmse:.1f} px)"
+    apex = shot.get("apex_height_m")
+    if rim_height_m is not None and apex is not None and math.isfinite(apex) \
+            and apex < rim_height_m - APEX_BELOW_RIM_M:
+        return (f"it peaks at {apex:.2f} m, {rim_height_m - apex:.2f} m below the rim (a dribble, a toss or a "
+                "bounce, not a shot)")
     return None
 
 
