@@ -168,12 +168,13 @@ def coverage_rows(result: dict[str, Any], shots_truth: list[dict[str, Any]], ci:
                 nominal = fit.fit_reprojection(flight, rel, report.pose, config,
                                                pose_covariance=report.pose_covariance, readout_s=readout)
                 wide = uncertainty.with_focal_uncertainty(flight, rel, report, ci, config, nominal)
-                if "covariance_no_focal" in nominal.extra:   # the engine already applied the term
-                    nominal = replace(nominal, covariance=nominal.extra["covariance_no_focal"])
+                if nominal.diagnostics.covariance_no_focal is not None:   # the engine already applied the term
+                    nominal = replace(nominal, covariance=nominal.diagnostics.covariance_no_focal)
                 row["no_focal"] = _sigmas(nominal, report, fps)
                 row["with_focal"] = _sigmas(wide, report, fps)
-                row["focal_ms"] = float(wide.extra.get("focal_ms", float("nan")))
-                row["fit_ms"] = float(nominal.extra.get("elapsed_ms", float("nan")))
+                focal_ms, fit_ms = wide.diagnostics.focal_ms, nominal.diagnostics.elapsed_ms
+                row["focal_ms"] = float("nan") if focal_ms is None else float(focal_ms)
+                row["fit_ms"] = float("nan") if fit_ms is None else float(fit_ms)
                 row["refit_speed_diff_mps"] = abs(float(np.linalg.norm(nominal.v0_mps)) - s["speed_mps"])
             except PipelineError:
                 pass

@@ -14,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
-FFMPEG = shutil.which("ffmpeg") or "/usr/bin/ffmpeg"
+from worker.synth.clip import FFMPEG
+
+FFPROBE = shutil.which("ffprobe") or "/usr/bin/ffprobe"
 
 
 def make_video(path: Path, *, seconds: float = 1.0, size: tuple[int, int] = (64, 64), fps: str | int = 30,

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from collections.abc import Iterable, Sequence
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
-from worker.pipeline.camera.calibration_file import load_calibration
+from worker.pipeline.camera.calibration_file import RIM_NAME, load_calibration
 from worker.pipeline.camera.frames import Handedness, from_user_frame
 from worker.pipeline.camera.projection import project_points
 from worker.pipeline.camera.solve import solve_calibration
@@ -28,7 +27,6 @@ MAX_SEGMENT_M = 0.2
 FOV_MARGIN = 1.25
 #: Inner radius of a regulation ring, metres (when no court template says otherwise).
 RIM_RADIUS_M = 0.225
-_RIM_NAME = re.compile(r"\b(rim|hoop|basket)\b", re.IGNORECASE)
 
 
 def solved(data: Any, video_size: tuple[int, int]) -> tuple[Any, Any]:
@@ -159,7 +157,7 @@ def rim_from_points(points: Iterable[Any]) -> list[float] | None:
     """The world position of the first calibration point named like the rim (rim, hoop, basket)."""
     for p in points:
         name, world = _name_and_world(p)
-        if _RIM_NAME.search(name):
+        if RIM_NAME.search(name):
             return [float(v) for v in world]
     return None
 

@@ -24,11 +24,10 @@ from app.errors import Conflict, NotFound, NotImplementedYet, Unprocessable
 from app.models import Calibration, Job, JobState, Shot, Video
 from app.services import overlay, views
 from worker.pipeline.errors import PipelineError
+from worker.pipeline.types import BALL_RADIUS_M
 
 log = logging.getLogger(__name__)
 
-#: Ball radius used to draw the release marker when no observation gives one (size 7 ball), metres.
-BALL_RADIUS_M = 0.12
 
 
 def _refs(session: Session, job: Job) -> tuple[Video | None, Calibration | None]:

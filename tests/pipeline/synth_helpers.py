@@ -10,11 +10,12 @@ from __future__ import annotations
 import copy
 import csv
 import json
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from tests.factories import FFPROBE
 
 SCENES_DIR = Path(__file__).resolve().parents[2] / "worker" / "scenes"
 
@@ -80,8 +81,7 @@ def read_truth(path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
 
 def ffprobe(path: Path) -> dict:
     """ffprobe's first video stream (r_frame_rate, nb_frames, width, height, codec_name, pix_fmt)."""
-    exe = shutil.which("ffprobe") or "/usr/bin/ffprobe"
-    out = subprocess.run([exe, "-v", "error", "-select_streams", "v:0", "-count_frames", "-show_entries",
+    out = subprocess.run([FFPROBE, "-v", "error", "-select_streams", "v:0", "-count_frames", "-show_entries",
                           "stream=r_frame_rate,nb_frames,nb_read_frames,width,height,codec_name,pix_fmt",
                           "-of", "json", str(path)], capture_output=True, text=True, check=True, timeout=120)
     return json.loads(out.stdout)["streams"][0]

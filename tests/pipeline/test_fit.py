@@ -138,8 +138,8 @@ def test_reprojection_fit_residuals_and_noise_estimates_are_sane() -> None:
     geom = fh.lab_geometry()
     shot = fh.make_shot(geom, np.random.default_rng(11), noise_px=1.5, noise_r_px=0.4)
     f = fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG)
-    assert 1.2 < f.extra["sigma_uv_px"] < 1.8
-    assert 0.3 < f.extra["sigma_r_px"] < 0.5
+    assert 1.2 < f.diagnostics.sigma_uv_px < 1.8
+    assert 0.3 < f.diagnostics.sigma_r_px < 0.5
     assert 1.5 < f.rmse_px < 2.6          # ~ sqrt(2) sigma for 2D residuals
     assert f.n_points == len(shot.flight.observations) - shot.first_flight_index
     assert f.inlier_mask.mean() > 0.95
@@ -196,7 +196,7 @@ def test_too_few_points_is_a_fit_error() -> None:
 
 def _statistical(f: ShotFit) -> ShotFit:
     """The fit with only the noise's part of its covariance (the radius-bias consider term removed)."""
-    return replace(f, covariance=f.covariance - f.extra["covariance_radius_bias"])
+    return replace(f, covariance=f.covariance - f.diagnostics.covariance_radius_bias)
 
 
 def test_uncertainty_shrinks_with_noise_and_matches_the_scatter() -> None:
@@ -231,7 +231,7 @@ def test_pose_uncertainty_is_propagated() -> None:
     cov_q = np.diag([np.radians(0.1) ** 2] * 3 + [0.01**2] * 3)   # 0.1 deg, 1 cm
     f0 = fit.fit_reprojection(shot.flight, shot.true_release, geom.pose, CONFIG, pose_covariance=cov_q)
     J = physics.angles_jacobian(f0.v0_mps)
-    predicted = np.sqrt(np.diag(J @ f0.extra["covariance_pose"][3:, 3:] @ J.T))
+    predicted = np.sqrt(np.diag(J @ f0.diagnostics.covariance_pose[3:, 3:] @ J.T))
     rng = np.random.default_rng(1)
     q0 = np.concatenate([geom.pose.rvec, geom.pose.tvec])
     angles = []
@@ -244,7 +244,7 @@ def test_pose_uncertainty_is_propagated() -> None:
     print("pose term: observed scatter / predicted (speed, elevation, azimuth):", np.round(ratio, 2))
     assert np.all(ratio > 0.6) and np.all(ratio < 1.6)
     # and it is part of the reported covariance
-    assert np.all(np.diag(f0.covariance) >= np.diag(f0.extra["covariance_fit_only"]))
+    assert np.all(np.diag(f0.covariance) >= np.diag(f0.diagnostics.covariance_fit_only))
 
 
 def test_rolling_shutter_is_modelled_when_the_readout_is_known() -> None:
@@ -274,7 +274,7 @@ def test_fixed_depth_shows_the_study_errors_when_depth_is_not_3m(name: str) -> N
     assert abs(e_fd["speed"]) > 0.3 and e_fd["pos"] > 0.3
     assert abs(e_fd["speed"]) > 10 * abs(e_rp["speed"])
     # the fixed-depth method is the study's: every 3D point at depth 3 m from the camera
-    assert fd.extra["depth_m"] == 3.0
+    assert fd.diagnostics.depth_m == 3.0
     # ...and its depth from size at release is much closer
     fd_size = fixed_depth.fit_fixed_depth(shot.flight, shot.true_release, geom.pose, PipelineConfig(fixed_depth_m=None))
     assert abs(_errors(shot, fd_size)["speed"]) < abs(e_fd["speed"])
@@ -379,7 +379,7 @@ def test_a_radius_bias_can_be_fitted() -> None:
         f1 = fit.fit_reprojection(Flight(obs), shot.true_release, geom.pose, CONFIG, fit_radius_bias=True)
         e_plain.append(_errors(shot, f0)["pos"])
         e_bias.append(_errors(shot, f1)["pos"])
-        b_est.append(f1.extra["radius_bias_px"])
+        b_est.append(f1.diagnostics.radius_bias_px)
     print(f"radius +0.6 px: position error plain {np.mean(e_plain):.3f} m, bias fitted {np.mean(e_bias):.3f} m (bias {np.mean(b_est):.2f} px)")
     assert np.mean(e_bias) < 0.5 * np.mean(e_plain)
     assert 0.3 < np.mean(b_est) < 0.8
@@ -397,12 +397,12 @@ def test_a_constant_radius_bias_is_covered_by_the_consider_term() -> None:
     p_true, _ = fh.true_state_at(shot, shot.true_release.time_s)
     depth_axis = geom.pose.R[2]
     err = float((f.p0_m - p_true) @ depth_axis)
-    sd_stat = math.sqrt(float(depth_axis @ f.extra["covariance_fit_only"][:3, :3] @ depth_axis))
+    sd_stat = math.sqrt(float(depth_axis @ f.diagnostics.covariance_fit_only[:3, :3] @ depth_axis))
     sd_all = math.sqrt(float(depth_axis @ f.covariance[:3, :3] @ depth_axis))
     print(f"radius -0.25 px: depth error {err:+.3f} m, noise sigma {sd_stat:.3f} m, with the term {sd_all:.3f} m")
     assert err > 4 * sd_stat                    # the ball is seen smaller: farther
     assert abs(err) < 1.5 * sd_all
     noisy = fit.fit_reprojection(fh.make_shot(geom, np.random.default_rng(4), noise_px=1.2, noise_r_px=0.4).flight,
                                  shot.true_release, geom.pose, CONFIG)
-    a, b = (np.trace(x.extra["covariance_radius_bias"][:3, :3]) for x in (f, noisy))
+    a, b = (np.trace(x.diagnostics.covariance_radius_bias[:3, :3]) for x in (f, noisy))
     assert 0.5 < a / b < 2.0

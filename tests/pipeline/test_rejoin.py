@@ -405,8 +405,8 @@ def test_the_join_gate_carries_the_lift_state_correlation(court: Court) -> None:
     covariance, not a block-diagonal one that inflates the prediction several-fold."""
     flight, _ = _own_and_descent(court)
     _, shot_fit = _fit(court, flight)
-    cross = np.asarray(shot_fit.extra["covariance_state_lift"])
-    lift_sigma = float(shot_fit.extra["lift_sigma"])
+    cross = np.asarray(shot_fit.diagnostics.covariance_state_lift)
+    lift_sigma = float(shot_fit.diagnostics.lift_sigma_per_s)
     t = np.array([shot_fit.release_time_s + 1.2])
     _, _, C = join._perturbed_flights(shot_fit, t)
     assert C.shape == (7, 7) and np.allclose(C[:6, 6], cross) and np.allclose(C[6, :6], cross)
@@ -417,7 +417,7 @@ def test_the_join_gate_carries_the_lift_state_correlation(court: Court) -> None:
     J = (Pb[1::2] - Pb[2::2]) / (2.0 * steps[:, None, None])
     sigma_lin = np.sqrt(np.einsum("jta,jk,kta->ta", J, C, J))[0]
     rng = np.random.default_rng(0)
-    x0 = np.r_[shot_fit.p0_m, shot_fit.v0_mps, shot_fit.extra.get("lift_linear_per_s", 0.0)]
+    x0 = np.r_[shot_fit.p0_m, shot_fit.v0_mps, (shot_fit.diagnostics.lift_linear_per_s or 0.0)]
     X = rng.multivariate_normal(x0, C, size=400)
     P = np.asarray(physics.simulate_batch(X[:, :3], X[:, 3:6], t, shot_fit.physics, shot_fit.release_time_s,
                                           lift_linear=X[:, 6]))[:, 0, :]

@@ -176,7 +176,7 @@ def test_the_focal_term_grows_with_the_focal_sigma_and_is_nothing_when_the_focal
         nom, wide, _ = _widened(geom, shot, sigma)
         np.testing.assert_array_equal(wide.p0_m, nom.p0_m)           # the estimate is unchanged
         np.testing.assert_array_equal(wide.v0_mps, nom.v0_mps)
-        assert wide.extra["focal_sigma_rel"] == sigma and wide.extra["focal_source"] == "given"
+        assert wide.diagnostics.focal_sigma_rel == sigma and wide.diagnostics.focal_source == "given"
         sig = _angles_sigma(wide)
         extra_az.append(np.sqrt(max(sig[2] ** 2 - base[2] ** 2, 0.0)))
         # The azimuth's focal part against an independent scan: the calibration solved from scratch
@@ -203,7 +203,7 @@ def test_the_focal_term_matches_a_brute_force_scan_of_the_focal_length(court_sho
     geom, shot = court_shot
     s = 0.05
     _, wide, _ = _widened(geom, shot, s)
-    term = wide.extra["covariance_focal"]
+    term = wide.diagnostics.covariance_focal
     fits = []
     for k in (1 + s, 1 - s):    # from scratch: the calibration solved at that fx, the flight fitted cold
         ci = C.load_calibration(_court_calibration(geom, k))
@@ -240,11 +240,12 @@ def test_the_focal_term_is_cheap(court_shot) -> None:
     nominal, wide, _ = _widened(geom, shot, 0.05)
     # two warm calibration refinements and two warm flight solves of at most 2 Gauss-Newton steps
     # each (wall time is not asserted: the test machine is shared)
-    print("focal term", round(wide.extra["focal_ms"], 1), "ms, fit", round(nominal.extra["elapsed_ms"], 1), "ms;",
-          wide.extra["focal_steps"], "steps", wide.extra["focal_evaluations"], "evaluations; fit nfev",
-          nominal.extra["nfev"])
-    assert 2 <= wide.extra["focal_steps"] <= 4
-    assert wide.extra["focal_evaluations"] <= 2 + wide.extra["focal_steps"] + 2   # step halving is rare
+    print("focal term", round(wide.diagnostics.focal_ms, 1), "ms, fit",
+          round(nominal.diagnostics.elapsed_ms, 1), "ms;",
+          wide.diagnostics.focal_steps, "steps", wide.diagnostics.focal_evaluations, "evaluations; fit nfev",
+          nominal.diagnostics.nfev)
+    assert 2 <= wide.diagnostics.focal_steps <= 4
+    assert wide.diagnostics.focal_evaluations <= 2 + wide.diagnostics.focal_steps + 2   # step halving is rare
 
 
 def test_a_fit_without_covariance_or_another_method_is_returned_as_it_is(court_shot) -> None:
@@ -257,8 +258,8 @@ def test_a_fit_without_covariance_or_another_method_is_returned_as_it_is(court_s
 
 def test_a_degenerate_re_solve_keeps_the_nominal_fit_with_a_warning(court_shot) -> None:
     """A calibration OpenCV refuses to re-solve (3 distortion coefficients: solvePnPRefineLM raises
-    cv2.error) and a fit whose extra lacks what the refit reads (KeyError) end neither the analysis
-    nor the shot: the nominal fit comes back with a warning and the reason in extra["focal_error"]."""
+    cv2.error) and a fit whose diagnostics lack what the refit reads (FitError) end neither the analysis
+    nor the shot: the nominal fit comes back with a warning and the reason in diagnostics.focal_error."""
     geom, shot = court_shot
     ci = C.load_calibration(_court_calibration(geom, fx_sigma_rel=0.05))
     rep = C.solve_calibration(ci)
@@ -268,14 +269,15 @@ def test_a_degenerate_re_solve_keeps_the_nominal_fit_with_a_warning(court_shot) 
     degenerate = replace(ci, intrinsics=Intrinsics(i.model, i.fx, i.fy, i.cx, i.cy, tuple(i.dist[:3]), i.image_size))
     with pytest.raises(cv2.error):                         # what the term meets: OpenCV refuses the re-solve
         C.solve_with_focal_scale(degenerate, 1.05, rep)
-    old_extra = {k: v for k, v in nominal.extra.items() if k != "sigma_r_px"}
+    old_diagnostics = replace(nominal.diagnostics, sigma_r_px=None)
     for case, (ci_k, nom_k, why) in {"cv2": (degenerate, nominal, "error"),
-                                     "key": (ci, replace(nominal, extra=old_extra), "KeyError")}.items():
+                                     "key": (ci, replace(nominal, diagnostics=old_diagnostics), "FitError")}.items():
         out = uncertainty.with_focal_uncertainty(shot.flight, shot.true_release, rep, ci_k, CONFIG, nom_k)
         np.testing.assert_array_equal(out.covariance, nom_k.covariance)        # the nominal figures
         np.testing.assert_array_equal(out.v0_mps, nom_k.v0_mps)
-        assert "covariance_focal" not in out.extra, case
-        assert out.extra["focal_error"].startswith(why), (case, out.extra["focal_error"])
+        assert out.diagnostics.covariance_focal is None, case
+        assert out.diagnostics.focal_error is not None and out.diagnostics.focal_error.startswith(why), (
+            case, out.diagnostics.focal_error)
         assert any("could not be propagated" in w for w in out.warnings), (case, out.warnings)
         assert len(out.warnings) == len(nom_k.warnings) + 1
         # and the shot's metrics still come out (the warning travels, no traceback)

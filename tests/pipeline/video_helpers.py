@@ -8,7 +8,6 @@ the index a decoder returns with the index written into the picture.
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from fractions import Fraction
 from pathlib import Path
@@ -16,8 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-FFMPEG = shutil.which("ffmpeg") or "/usr/bin/ffmpeg"
-FFPROBE = shutil.which("ffprobe") or "/usr/bin/ffprobe"
+from tests.factories import FFMPEG, FFPROBE
+
 BITS = 12
 
 

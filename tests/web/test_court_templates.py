@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from web import court_templates as ct
+from worker.pipeline.camera.calibration_file import RIM_NAME
 
 
 @pytest.mark.parametrize(("template", "rim_x", "rim_y"), [
@@ -34,10 +35,8 @@ def test_names_unique_and_only_the_rim_looks_like_a_rim(template: ct.CourtTempla
 
 
 def re_rim(name: str) -> bool:
-    import re
-
-    # Same pattern the engine uses to find the rim among calibration points.
-    return re.search(r"\b(rim|hoop|basket)\b", name, re.IGNORECASE) is not None
+    # the pattern the engine uses to find the rim among calibration points
+    return RIM_NAME.search(name) is not None
 
 
 def test_lane_and_board_geometry_fiba() -> None:

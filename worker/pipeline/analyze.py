@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import math
-import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import fields
@@ -21,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from worker.pipeline import camera as calib_mod
-from worker.pipeline.body import pose
+from worker.pipeline.body import pose as body_pose
+from worker.pipeline.camera.calibration_file import RIM_NAME
 from worker.pipeline.detect import detectors as detect
 from worker.pipeline.errors import PipelineError
 from worker.pipeline.fit import uncertainty
@@ -54,7 +54,6 @@ Progress = Callable[[float, str], None]
 
 # Share of the progress bar given to decoding + detection; the rest is per-shot fitting.
 _DETECT_SHARE = 0.9
-_RIM_NAME = re.compile(r"\b(rim|hoop|basket)\b", re.IGNORECASE)
 
 
 def _scaled_progress(progress: Progress | None, lo: float, hi: float) -> Progress:
@@ -67,7 +66,7 @@ def _scaled_progress(progress: Progress | None, lo: float, hi: float) -> Progres
 def _rim_point(ci: CalibrationInput) -> np.ndarray | None:
     """The rim centre (internal right-handed frame) when the calibration names one, else None."""
     for p in ci.points:
-        if _RIM_NAME.search(p.name):
+        if RIM_NAME.search(p.name):
             return calib_mod.from_user_frame(np.asarray(p.world, dtype=np.float64), ci.handedness)
     return None
 
@@ -115,7 +114,7 @@ def _observations_doc(flight: Flight, joined: Sequence[Observation] = ()) -> lis
     return out
 
 
-def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: pose.PoseEstimator,
+def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: body_pose.PoseEstimator,
                     read_frame: Callable[[int], np.ndarray], config: PipelineConfig
                     ) -> tuple[Release, WristTrack | None, dict[str, Any]]:
     """The study's hybrid release: kinematic change point, wrist trigger, ReleaseRelationNet.
@@ -126,7 +125,7 @@ def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: p
     """
     t_start = time.perf_counter()
     cost: dict[str, Any] = {}
-    wrist = pose.shooter_wrist_track(flight, kinematic.frame, read_frame, estimator, before=20, after=15,
+    wrist = body_pose.shooter_wrist_track(flight, kinematic.frame, read_frame, estimator, before=20, after=15,
                                      cost=cost)
     if wrist is None:
         cost["total_ms"] = round((time.perf_counter() - t_start) * 1e3, 1)
@@ -138,16 +137,16 @@ def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: p
     return refined, wrist, cost
 
 
-def make_pose_estimator(config: PipelineConfig) -> pose.PoseEstimator | None:
+def make_body_pose_estimator(config: PipelineConfig) -> body_pose.PoseEstimator | None:
     """The pose backend the options ask for (None: no pose)."""
     if not config.pose_model:
         return None
-    return pose.open_estimator(config.pose_model, config.conf_threshold, config.nms_iou)
+    return body_pose.open_estimator(config.pose_model, config.conf_threshold, config.nms_iou)
 
 
 def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: CalibrationInput,
                     config: PipelineConfig, fps: float, progress: Progress | None = None,
-                    pose_estimator: pose.PoseEstimator | None = None,
+                    pose_estimator: body_pose.PoseEstimator | None = None,
                     read_frame: Callable[[int], np.ndarray] | None = None,
                     observations: Sequence[Observation] | None = None
                     ) -> tuple[list[dict[str, Any]], list[str]]:
@@ -168,8 +167,8 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
     for i, flight in enumerate(flights):
         if progress:
             progress(i / max(1, len(flights)), "fit")
-        rel, wrist, pose_cost = _flight_release(flight, flights, pool, fps, config, pose_estimator, read_frame,
-                                                bool(observations), warnings)
+        rel, wrist, body_pose_cost = _flight_release(flight, flights, pool, fps, config, pose_estimator, read_frame,
+                                                     bool(observations), warnings)
         decided = _decided_fit(flight, rel, report, ci, config, fps, rim, warnings)
         if decided is None:
             continue
@@ -183,7 +182,7 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
         reported = _reported_numbers(flight, rel, shot_fit, shot, frames, report, ci, config, fps, rim, warnings)
         if reported is None:
             continue
-        shots.append(_shot_document(reported, rel, own_obs, joined, pose_cost, wrist, config, ci))
+        shots.append(_shot_document(reported, rel, own_obs, joined, body_pose_cost, wrist, config, ci))
         if joined:
             # one ball's later part belongs to one shot: what this shot joined is no other's to join
             taken = {(o.frame, o.track_id) for o in joined}
@@ -197,16 +196,16 @@ def analyze_flights(flights: list[Flight], report: CalibrationReport, ci: Calibr
 
 
 def _flight_release(flight: Flight, flights: Sequence[Flight], pool: Sequence[Observation], fps: float,
-                    config: PipelineConfig, pose_estimator: pose.PoseEstimator | None,
+                    config: PipelineConfig, pose_estimator: body_pose.PoseEstimator | None,
                     read_frame: Callable[[int], np.ndarray] | None, tracked: bool, warnings: list[str]
                     ) -> tuple[Release, WristTrack | None, dict[str, Any] | None]:
     """The flight's release: kinematic, refined by the wrist when pose runs, bracketed by the held
     ball's tail when the track starts in flight. Returns (release, wrist, pose cost)."""
     rel = release.find_release(flight, fps)
     wrist = None
-    pose_cost: dict[str, Any] | None = None
+    body_pose_cost: dict[str, Any] | None = None
     if pose_estimator is not None and read_frame is not None:
-        rel, wrist, pose_cost = _hybrid_release(flight, rel, fps, pose_estimator, read_frame, config)
+        rel, wrist, body_pose_cost = _hybrid_release(flight, rel, fps, pose_estimator, read_frame, config)
         if wrist is None:
             warnings.append(f"flight at frame {flight.start_frame}: no wrist near the ball; "
                             "release from the ball's motion alone")
@@ -215,7 +214,7 @@ def _flight_release(flight: Flight, flights: Sequence[Flight], pool: Sequence[Ob
         # just before bracket the release (release.release_from_held_tail)
         blocked = [(f.observations[0].time_s, f.observations[-1].time_s) for f in flights if f is not flight]
         rel = release.release_from_held_tail(flight, rel, pool, fps, blocked=blocked) or rel
-    return rel, wrist, pose_cost
+    return rel, wrist, body_pose_cost
 
 
 def _decided_fit(flight: Flight, rel: Release, report: CalibrationReport, ci: CalibrationInput,
@@ -274,7 +273,7 @@ def _reported_numbers(flight: Flight, rel: Release, shot_fit: ShotFit, shot: dic
 
 
 def _shot_document(shot: dict[str, Any], rel: Release, own_obs: tuple[Observation, ...],
-                   joined: Sequence[Observation], pose_cost: dict[str, Any] | None, wrist: WristTrack | None,
+                   joined: Sequence[Observation], body_pose_cost: dict[str, Any] | None, wrist: WristTrack | None,
                    config: PipelineConfig, ci: CalibrationInput) -> dict[str, Any]:
     """The shot's metrics completed into its document: release, observations, pose, wrist, frame."""
     shot["release"]["frame"] = int(rel.frame)
@@ -283,8 +282,8 @@ def _shot_document(shot: dict[str, Any], rel: Release, own_obs: tuple[Observatio
     shot["release"]["method"] = rel.method
     shot["observations"] = _observations_doc(Flight(own_obs + tuple(joined)), joined)
     shot["fit"]["n_joined"] = len(joined)
-    if pose_cost is not None:
-        shot["pose"] = {"model": str(config.pose_model), **pose_cost}
+    if body_pose_cost is not None:
+        shot["pose"] = {"model": str(config.pose_model), **body_pose_cost}
     if wrist is not None:
         shot["wrist"] = [{"frame": int(f), "u": round(float(p[0]), 2), "v": round(float(p[1]), 2),
                           "conf": round(float(c), 3), "keypoint": wrist.keypoint}
@@ -354,7 +353,7 @@ def _track_pass(path: Path, info: VideoInfo, config: PipelineConfig, factor: flo
 
 def build_document(info: VideoInfo, ci: CalibrationInput, report: CalibrationReport,
                    observations: list[Observation], config: PipelineConfig,
-                   progress: Progress | None = None, pose_estimator: pose.PoseEstimator | None = None,
+                   progress: Progress | None = None, pose_estimator: body_pose.PoseEstimator | None = None,
                    read_frame: Callable[[int], np.ndarray] | None = None) -> dict[str, Any]:
     """From tracked observations to the result document (cheap: the fit stage only).
 
@@ -432,15 +431,15 @@ def analyze_video(video_path: str | Path, calibration: Mapping[str, Any] | str |
         progress(0.01, "calibrate")
     # Solve before decoding so a bad calibration fails in milliseconds, not after the whole clip.
     ci, report = prepare_calibration(calibration, (info.width, info.height))
-    estimator = make_pose_estimator(config)
-    if estimator is not None:
+    pose_estimator = make_body_pose_estimator(config)
+    if pose_estimator is not None:
         # Fail before decoding the whole clip when the release model is missing or broken.
         release_net.load_release_net(config.release_model)
     info, observations = track_clip(path, config, progress=_scaled_progress(progress, 0.02, _DETECT_SHARE),
                                  info=info, radius_prior_px=ball_radius_at_rim_px(ci, report, config))
     doc = build_document(info, ci, report, observations, config,
-                         progress=_scaled_progress(progress, _DETECT_SHARE, 1.0), pose_estimator=estimator,
-                         read_frame=video.FrameWindow(path) if estimator else None)
+                         progress=_scaled_progress(progress, _DETECT_SHARE, 1.0), pose_estimator=pose_estimator,
+                         read_frame=video.FrameWindow(path) if pose_estimator else None)
     if progress:
         progress(1.0, "done")
     return doc

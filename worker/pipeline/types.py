@@ -23,6 +23,10 @@ LensModel = Literal["pinhole", "fisheye"]
 ObservationSource = Literal["detected", "predicted"]
 FitMethod = Literal["reprojection", "fixed-depth"]
 
+#: Radius of a size-7 basketball, metres (the default of PhysicsParams.radius_m; twice it is
+#: PipelineConfig.ball_diameter_m).
+BALL_RADIUS_M = 0.12
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -285,7 +289,7 @@ class PhysicsParams:
     """
 
     mass_kg: float = 0.6
-    radius_m: float = 0.12
+    radius_m: float = BALL_RADIUS_M
     cd: float = 0.54
     rho_kgm3: float = 1.204
     g_mps2: float = 9.81
@@ -316,6 +320,104 @@ class PhysicsParams:
 
 
 @dataclass(frozen=True)
+class FitDiagnostics:
+    """What a fit measured besides its state: noise, lift, timings, residuals, covariance terms.
+
+    Every field is None where the fit that made it does not set it (``fixed-depth`` sets only
+    ``depth_m``, ``rmse_3d_m``, ``residuals_px``, ``frames`` and ``times_s``; the optional terms of
+    ``reprojection`` only when fitted; the focal fields only after ``fit.with_focal_uncertainty``).
+    Covariances are of (p0 m, v0 m/s) unless stated. N below: the fitted observations.
+
+    Attributes:
+        sigma_uv_px: white-noise 1-sigma of the tracked centres, pixels.
+        sigma_r_px: white-noise 1-sigma of the tracked radii, pixels.
+        lift_linear_per_s: fitted lift K (1/s; 0 when not fitted).
+        lift_mps2: the lift's acceleration at release, K |v0|, m/s^2.
+        lift_fitted: whether the lift K was a fitted parameter.
+        lift_sigma_per_s: 1-sigma of the fitted K, 1/s (only when fitted).
+        covariance_state_lift: float64 (6,) cross-covariance of (p0, v0) with K (only when fitted).
+        covariance_pose: float64 (6, 6) the camera pose's term of the covariance.
+        covariance_radius_bias: float64 (6, 6) the detector's radius-bias (consider) term.
+        covariance_fit_only: float64 (6, 6) the fit's own term (Jacobian and residual scatter).
+        silhouette: whether the sphere's outline was modelled.
+        use_radius: whether the apparent radius was an observation.
+        release_time_sigma_s: 1-sigma of the release instant used in the covariance, s.
+        readout_s: rolling-shutter readout assumed (first to last row), s.
+        readout_fit_s: fitted readout, s (only when fitted).
+        readout_sigma_s: 1-sigma of the fitted readout, s (only when fitted).
+        radius_bias_px: fitted detector radius bias, pixels (only when fitted).
+        radius_bias_sigma_px: its 1-sigma, pixels (only when fitted).
+        residuals_px: float64 (N, 2) model minus tracked centre, pixels.
+        radius_residuals_px: float64 (N,) model minus tracked radius, pixels.
+        rmse_radius_px: RMS of the radius residuals where the radius is used, pixels (NaN: none).
+        frames: int64 (N,) frame index of each fitted observation.
+        times_s: float64 (N,) time of each fitted observation (rolling shutter applied), s.
+        nfev: residual evaluations of the solve.
+        elapsed_ms: the fit's wall time, milliseconds.
+        start_p0_m: float64 (3,) the closed-form start's release position, m.
+        start_v0_mps: float64 (3,) the closed-form start's release velocity, m/s.
+        chi2_dof: whitened residual variance per degree of freedom.
+        x_fit: float64 (n,) the solver's parameter vector (state at ``t0_fit_s``, then the optional terms).
+        t0_fit_s: the time ``x_fit``'s state is at, s.
+        fit_readout: whether the readout was a fitted parameter.
+        fit_radius_bias: whether the radius bias was a fitted parameter.
+        depth_m: the camera-frame depth every point was put at (fixed-depth), m.
+        rmse_3d_m: RMS of the 3D fit to the unprojected points (fixed-depth), m.
+        focal_sigma_rel: the focal length's relative 1-sigma propagated.
+        focal_source: where that 1-sigma came from (``CalibrationReport.focal_source``).
+        focal_ms: wall time of the focal term, milliseconds.
+        focal_steps: Gauss-Newton steps of the two focal refits (summed).
+        focal_evaluations: flight integrations of the two focal refits (summed).
+        focal_error: why the focal term could not be computed.
+        covariance_focal: float64 (6, 6) the focal length's term (added to ``ShotFit.covariance``).
+        covariance_no_focal: float64 (6, 6) the covariance before the focal term.
+    """
+
+    sigma_uv_px: float | None = None
+    sigma_r_px: float | None = None
+    lift_linear_per_s: float | None = None
+    lift_mps2: float | None = None
+    lift_fitted: bool | None = None
+    lift_sigma_per_s: float | None = None
+    covariance_state_lift: np.ndarray | None = None
+    covariance_pose: np.ndarray | None = None
+    covariance_radius_bias: np.ndarray | None = None
+    covariance_fit_only: np.ndarray | None = None
+    silhouette: bool | None = None
+    use_radius: bool | None = None
+    release_time_sigma_s: float | None = None
+    readout_s: float | None = None
+    readout_fit_s: float | None = None
+    readout_sigma_s: float | None = None
+    radius_bias_px: float | None = None
+    radius_bias_sigma_px: float | None = None
+    residuals_px: np.ndarray | None = None
+    radius_residuals_px: np.ndarray | None = None
+    rmse_radius_px: float | None = None
+    frames: np.ndarray | None = None
+    times_s: np.ndarray | None = None
+    nfev: int | None = None
+    elapsed_ms: float | None = None
+    start_p0_m: np.ndarray | None = None
+    start_v0_mps: np.ndarray | None = None
+    chi2_dof: float | None = None
+    x_fit: np.ndarray | None = None
+    t0_fit_s: float | None = None
+    fit_readout: bool | None = None
+    fit_radius_bias: bool | None = None
+    depth_m: float | None = None
+    rmse_3d_m: float | None = None
+    focal_sigma_rel: float | None = None
+    focal_source: str | None = None
+    focal_ms: float | None = None
+    focal_steps: int | None = None
+    focal_evaluations: int | None = None
+    focal_error: str | None = None
+    covariance_focal: np.ndarray | None = None
+    covariance_no_focal: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
 class ShotFit:
     """A fitted free flight.
 
@@ -329,6 +431,7 @@ class ShotFit:
         n_points: observations used.
         inlier_mask: bool (N,) which observations the robust fit kept.
         warnings: fit warnings.
+        diagnostics: what else the fit measured (:class:`FitDiagnostics`).
     """
 
     method: FitMethod
@@ -341,7 +444,7 @@ class ShotFit:
     inlier_mask: np.ndarray
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     warnings: tuple[str, ...] = ()
-    extra: dict = field(default_factory=dict)
+    diagnostics: FitDiagnostics = field(default_factory=FitDiagnostics)
 
 
 @dataclass(frozen=True)
@@ -379,7 +482,7 @@ class PipelineConfig:
     fixed_depth_m: float | None = 3.0
     max_bridge_frames: int = 5
     min_flight_frames: int = 8
-    ball_diameter_m: float = 0.24
+    ball_diameter_m: float = 2 * BALL_RADIUS_M
     rolling_shutter_readout_s: float | None = None
     release_model: str | None = None
     time_scale: float | None = None

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from worker.pipeline.errors import SceneError
+from worker.pipeline.types import BALL_RADIUS_M
 
 BACKGROUNDS = ("lab", "court", "plain")
 # Court geometry overrides (metres), see synth_background.COURT for the defaults (NBA).
@@ -120,7 +121,7 @@ class PhysicsSpec:
     """
 
     mass_kg: float = 0.6
-    radius_m: float = 0.12
+    radius_m: float = BALL_RADIUS_M
     cd: float = 0.54
     rho_kgm3: float = 1.204
     g_mps2: float = 9.81
@@ -428,7 +429,7 @@ def _shot(r: _Reader) -> ShotSpec:
 def _physics(r: _Reader) -> PhysicsSpec:
     spec = PhysicsSpec(
         mass_kg=r.num("mass", 0.6, lo=0.05, hi=5.0),
-        radius_m=r.num("radius", 0.12, lo=0.02, hi=0.5),
+        radius_m=r.num("radius", BALL_RADIUS_M, lo=0.02, hi=0.5),
         cd=r.num("cd", 0.54, lo=0.0, hi=2.0),
         rho_kgm3=r.num("rho", 1.204, lo=0.0, hi=2.0),
         g_mps2=r.num("g", 9.81, lo=0.0, hi=30.0),

@@ -8,6 +8,7 @@ user's frame (:mod:`camera.frames` maps them to the internal one).
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,9 @@ from worker.pipeline.camera.solve import MIN_POINTS, RECOMMENDED_POINTS
 from worker.pipeline.types import CalibrationInput, CalibrationPoint, Intrinsics
 
 log = logging.getLogger(__name__)
+
+#: A calibration point whose name matches this is the rim centre (rim, hoop, basket; docs/calibration.md).
+RIM_NAME = re.compile(r"\b(rim|hoop|basket)\b", re.IGNORECASE)
 
 
 def _parse_points(raw: Any, image_size: tuple[int, int]) -> tuple[CalibrationPoint, ...]:

@@ -13,7 +13,7 @@ import numpy as np
 from worker.pipeline import physics
 from worker.pipeline.fit.image_model import ball_image, undistort_pixels
 from worker.pipeline.fit.observations import FitError, free_flight
-from worker.pipeline.types import CameraPose, Flight, PipelineConfig, Release, ShotFit
+from worker.pipeline.types import CameraPose, FitDiagnostics, Flight, PipelineConfig, Release, ShotFit
 
 
 def fit_fixed_depth(flight: Flight, release: Release, pose: CameraPose, config: PipelineConfig) -> ShotFit:
@@ -57,5 +57,5 @@ def fit_fixed_depth(flight: Flight, release: Release, pose: CameraPose, config: 
                    covariance=np.full((6, 6), np.nan), rmse_px=rmse_px, n_points=int(obs.times.size),
                    inlier_mask=np.ones(obs.times.size, dtype=bool), physics=params,
                    warnings=tuple(warnings),
-                   extra={"depth_m": depth, "rmse_3d_m": rmse_m, "residuals_px": e_uv,
-                          "frames": obs.frames, "times_s": obs.times})
+                   diagnostics=FitDiagnostics(depth_m=depth, rmse_3d_m=rmse_m, residuals_px=e_uv,
+                                              frames=obs.frames, times_s=obs.times))

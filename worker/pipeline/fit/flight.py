@@ -15,8 +15,8 @@ from worker.pipeline.types import CameraPose, Flight, PipelineConfig, Release, S
 
 
 def fitted_lift(fit: ShotFit) -> float:
-    """The fitted lift K (1/s, ``extra["lift_linear_per_s"]``); 0 for a fit without one."""
-    return float(fit.extra.get("lift_linear_per_s", 0.0) or 0.0)
+    """The fitted lift K (1/s, ``diagnostics.lift_linear_per_s``); 0 for a fit without one."""
+    return float(fit.diagnostics.lift_linear_per_s or 0.0)
 
 
 def flight_positions(fit: ShotFit, times_s: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import OptimizeResult, least_squares
@@ -39,6 +39,7 @@ from worker.pipeline.fit.observations import MIN_POINTS, FitError, Observations,
 from worker.pipeline.release.change_point import noise_from_differences
 from worker.pipeline.types import (
     CameraPose,
+    FitDiagnostics,
     Flight,
     PhysicsParams,
     PipelineConfig,
@@ -61,6 +62,9 @@ RADIUS_BIAS_CONSIDER_PX = 0.25
 # ball (release.FADING_TIME_SIGMA_S, docs/physics.md, P13: 15-45 ms). Taken as 0 it made the state AT release
 # look exact: on the benchmark two such shots were 2.5 and 35 sigma off in speed.
 UNKNOWN_RELEASE_TIME_SIGMA_S = 0.03
+# The FitDiagnostics fields refit_with_pose rebuilds the nominal fit's problem from.
+_REFIT_NEEDS = ("frames", "times_s", "t0_fit_s", "lift_fitted", "silhouette", "sigma_uv_px", "sigma_r_px",
+                "use_radius", "fit_readout", "fit_radius_bias")
 
 
 def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config: PipelineConfig, *,
@@ -78,7 +82,7 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
         config: physics parameters (``config.physics``; the ball radius is ``physics.radius_m``).
         fit_lift: also fit a backspin lift K |v| (1/s; weak prior centred on 0, LIFT_PRIOR_SIGMA);
             without it the lift of 2-5 % of g biases the elevation by 0.7-0.8 deg (docs/method.md).
-            The fitted K is ``extra["lift_linear_per_s"]``; use :func:`fit.flight.flight_positions` /
+            The fitted K is ``diagnostics.lift_linear_per_s``; use :func:`fit.flight.flight_positions` /
             :func:`fit.flight.flight_state` to evaluate the fitted flight with it.
         silhouette: model the sphere outline's centre and size (:mod:`fit.image_model`'s docstring).
         use_radius: use the apparent radius as an observation.
@@ -94,12 +98,12 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
             ``rolling_shutter_readout_s`` when it has one, else 0). Unmodelled, 8 ms of readout cost
             0.9 deg of azimuth and 3 cm of position on the lab scene (docs/method.md).
         fit_readout: also fit the readout (weak prior 0 +/- 20 ms) on top of ``readout_s``; the
-            estimate is ``extra["readout_fit_s"]`` (see :func:`estimate_readout` for a session).
+            estimate is ``diagnostics.readout_fit_s`` (see :func:`estimate_readout` for a session).
 
     Returns:
         ShotFit with p0/v0 at ``release.time_s``, the 6x6 covariance of (p0, v0) (1-sigma^2, from the
         Jacobian scaled by the residual variance, plus the release-time term), the RMS pixel residual
-        of the centres and ``extra`` diagnostics (noise estimates, lift, timings, residuals).
+        of the centres and its ``diagnostics`` (noise estimates, lift, timings, residuals).
 
     Raises:
         FitError: fewer than MIN_POINTS detected free-flight observations or a degenerate solve.
@@ -128,25 +132,25 @@ def fit_reprojection(flight: Flight, release: Release, pose: CameraPose, config:
     p0, v0, t0 = _release_state(model, x, t0, lift_k)
     rmse, inliers = _judge(pose, p0, e_uv, sigma_uv, cov_fit_only, sig_t, warnings)
     elapsed_ms = (time.perf_counter() - t_start) * 1e3
-    extra = {
-        "sigma_uv_px": sigma_uv, "sigma_r_px": sigma_r, "lift_linear_per_s": lift_k,
-        "lift_mps2": lift_k * float(np.linalg.norm(v0)), "lift_fitted": fit_lift,
-        "covariance_pose": cov_pose, "covariance_radius_bias": cov_rbias, "silhouette": silhouette, "use_radius": use_radius,
-        "release_time_sigma_s": float(sig_t or 0.0), "covariance_fit_only": cov_fit_only,
-        "readout_s": float(readout_s),
-        "residuals_px": e_uv, "radius_residuals_px": e_r, "frames": obs.frames,
-        "times_s": obs.times, "nfev": n_nfev, "elapsed_ms": elapsed_ms,
-        "start_p0_m": p_init, "start_v0_mps": v_init, "chi2_dof": lin.s2,
+    diagnostics = FitDiagnostics(
+        sigma_uv_px=sigma_uv, sigma_r_px=sigma_r, lift_linear_per_s=lift_k,
+        lift_mps2=lift_k * float(np.linalg.norm(v0)), lift_fitted=fit_lift,
+        covariance_pose=cov_pose, covariance_radius_bias=cov_rbias, silhouette=silhouette, use_radius=use_radius,
+        release_time_sigma_s=float(sig_t or 0.0), covariance_fit_only=cov_fit_only,
+        readout_s=float(readout_s),
+        residuals_px=e_uv, radius_residuals_px=e_r, frames=obs.frames,
+        times_s=obs.times, nfev=n_nfev, elapsed_ms=elapsed_ms,
+        start_p0_m=p_init, start_v0_mps=v_init, chi2_dof=lin.s2,
         # what refit_with_pose needs to solve the same problem through another camera
-        "x_fit": x.copy(), "t0_fit_s": t0_fit, "fit_readout": fit_readout, "fit_radius_bias": model.fit_rbias,
-        "rmse_radius_px": float(np.sqrt(np.nanmean(e_r[model.r_mask] ** 2))) if np.any(model.r_mask)
+        x_fit=x.copy(), t0_fit_s=t0_fit, fit_readout=fit_readout, fit_radius_bias=model.fit_rbias,
+        rmse_radius_px=float(np.sqrt(np.nanmean(e_r[model.r_mask] ** 2))) if np.any(model.r_mask)
         else float("nan"),
-    }
-    extra.update(_fitted_extra(model, x, lin.cov_full, readout_s))
+        **_fitted_terms(model, x, lin.cov_full, readout_s),
+    )
     logger.debug("reprojection fit: %d points, rmse %.2f px, %.1f ms", obs.times.size, rmse, elapsed_ms)
     return ShotFit(method="reprojection", release_time_s=t0, p0_m=p0, v0_mps=v0, covariance=cov,
                    rmse_px=rmse, n_points=int(obs.times.size), inlier_mask=inliers, physics=params,
-                   warnings=tuple(warnings), extra=extra)
+                   warnings=tuple(warnings), diagnostics=diagnostics)
 
 
 def _observations_on_time_axis(flight: Flight, release: Release, pose: CameraPose, config: PipelineConfig,
@@ -389,21 +393,22 @@ def _judge(pose: CameraPose, p0: np.ndarray, e_uv: np.ndarray, sigma_uv: float, 
     return rmse, inliers
 
 
-def _fitted_extra(model: FlightModel, x: np.ndarray, cov_full: np.ndarray, readout_s: float) -> dict:
-    """The ``extra`` entries of the optional parameters the model fitted (lift, radius bias, readout)."""
-    extra: dict = {}
+def _fitted_terms(model: FlightModel, x: np.ndarray, cov_full: np.ndarray, readout_s: float) -> dict[str, Any]:
+    """The :class:`FitDiagnostics` fields of the optional parameters the model fitted (lift, radius
+    bias, readout), by name."""
+    terms: dict[str, Any] = {}
     if model.fit_lift:
-        extra["lift_sigma"] = float(math.sqrt(max(cov_full[model.i_lift, model.i_lift], 0.0)))
+        terms["lift_sigma_per_s"] = float(math.sqrt(max(cov_full[model.i_lift, model.i_lift], 0.0)))
         # the lift is strongly correlated with the release state (vy: about -0.9 on a court shot):
         # whoever propagates (p0, v0, K) together needs the cross terms, not just the two blocks
-        extra["covariance_state_lift"] = cov_full[:6, model.i_lift].copy()
+        terms["covariance_state_lift"] = cov_full[:6, model.i_lift].copy()
     if model.fit_rbias:
-        extra["radius_bias_px"] = float(x[model.i_rb])
-        extra["radius_bias_sigma_px"] = float(math.sqrt(max(cov_full[model.i_rb, model.i_rb], 0.0)))
+        terms["radius_bias_px"] = float(x[model.i_rb])
+        terms["radius_bias_sigma_px"] = float(math.sqrt(max(cov_full[model.i_rb, model.i_rb], 0.0)))
     if model.fit_readout:
-        extra["readout_fit_s"] = float(readout_s) + float(x[model.i_ro])
-        extra["readout_sigma_s"] = float(math.sqrt(max(cov_full[model.i_ro, model.i_ro], 0.0)))
-    return extra
+        terms["readout_fit_s"] = float(readout_s) + float(x[model.i_ro])
+        terms["readout_sigma_s"] = float(math.sqrt(max(cov_full[model.i_ro, model.i_ro], 0.0)))
+    return terms
 
 
 def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: CameraPose,
@@ -432,17 +437,17 @@ def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: Ca
     Raises:
         FitError: ``nominal`` is not a reprojection fit made by this version.
     """
-    ex = nominal.extra
-    if nominal.method != "reprojection" or "x_fit" not in ex:
+    d = nominal.diagnostics
+    if nominal.method != "reprojection" or d.x_fit is None:
         raise FitError("refit_with_pose needs a reprojection fit")
     model = _nominal_model(nominal, flight, release, pose)
-    x, steps, evaluations = _gauss_newton(model, np.asarray(ex["x_fit"], dtype=np.float64), max_iter, step_tol)
+    x, steps, evaluations = _gauss_newton(model, np.asarray(d.x_fit, dtype=np.float64), max_iter, step_tol)
     if info is not None:
         info.update(steps=steps, evaluations=evaluations)
     if not np.all(np.isfinite(x)):
         raise FitError("the refit through the other camera did not converge")
     p0, v0 = x[:3].copy(), x[3:6].copy()
-    t_fit = float(ex["t0_fit_s"])
+    t_fit = float(d.t0_fit_s)  # type: ignore[arg-type]  # set with x_fit, and _nominal_model checked it
     if abs(nominal.release_time_s - t_fit) > 0:
         lift_k = float(x[model.i_lift]) if model.fit_lift else 0.0
         p0, v0 = physics.state_at(p0, v0, nominal.release_time_s, nominal.physics, t_fit, lift_k)
@@ -451,17 +456,20 @@ def refit_with_pose(nominal: ShotFit, flight: Flight, release: Release, pose: Ca
 
 def _nominal_model(nominal: ShotFit, flight: Flight, release: Release, pose: CameraPose) -> FlightModel:
     """The model of the nominal fit's last solve (its observations, noise levels, terms) through ``pose``."""
-    ex = nominal.extra
+    d = nominal.diagnostics
+    missing = [name for name in _REFIT_NEEDS if getattr(d, name) is None]
+    if missing:
+        raise FitError(f"the nominal fit's diagnostics lack {', '.join(missing)}")
     obs = free_flight(flight, release)
-    frames = np.asarray(ex["frames"], dtype=np.int64)
+    frames = np.asarray(d.frames, dtype=np.int64)
     keep = np.isin(obs.frames, frames)
     if int(keep.sum()) != frames.size:
         raise FitError("the flight does not hold the nominal fit's observations")
-    obs = Observations(obs.frames[keep], np.asarray(ex["times_s"], dtype=np.float64), obs.uv[keep], obs.r[keep],
+    obs = Observations(obs.frames[keep], np.asarray(d.times_s, dtype=np.float64), obs.uv[keep], obs.r[keep],
                        obs.index[keep])
-    return FlightModel(pose, obs, float(ex["t0_fit_s"]), nominal.physics, bool(ex["lift_fitted"]),
-                       bool(ex["silhouette"]), float(ex["sigma_uv_px"]), float(ex["sigma_r_px"]),
-                       bool(ex["use_radius"]), bool(ex["fit_readout"]), bool(ex["fit_radius_bias"]))
+    return FlightModel(pose, obs, float(d.t0_fit_s), nominal.physics, bool(d.lift_fitted),  # type: ignore[arg-type]
+                       bool(d.silhouette), float(d.sigma_uv_px), float(d.sigma_r_px),  # type: ignore[arg-type]
+                       bool(d.use_radius), bool(d.fit_readout), bool(d.fit_radius_bias))
 
 
 def _soft_l1_cost(res: np.ndarray) -> float:

@@ -68,7 +68,7 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
         d d^T with d = (x(+s) - x(-s)) / 2, x = (p0, v0) refitted through the calibration re-solved at
         fx (1 + s) and fx (1 - s); None when there is nothing to add (no sigma, not a reprojection fit)
         or a re-solve or refit fails (a degenerate calibration: OpenCV refuses its re-solve; a fit
-        without the extras the refit needs): never raises for those, the shot keeps its nominal fit.
+        without the diagnostics the refit needs): never raises for those, the shot keeps its nominal fit.
     """
     s = float(report.focal_sigma_rel if sigma_rel is None else sigma_rel)
     if not math.isfinite(s) or s < MIN_FOCAL_SIGMA_REL or nominal.method != "reprojection":
@@ -82,9 +82,9 @@ def focal_term(flight: Flight, release: Release, report: CalibrationReport, ci: 
             p0, v0 = fit.refit_with_pose(nominal, flight, release, rep.pose, info=one)
             steps, evaluations = steps + one["steps"], evaluations + one["evaluations"]
             states.append(np.concatenate([p0, v0]))
-    except (PipelineError, np.linalg.LinAlgError, ValueError, cv2.error, KeyError) as exc:
-        # cv2.error: solvePnPRefineLM refuses a degenerate re-solve; KeyError: a fit whose extra lacks
-        # what refit_with_pose reads (made by another version). Either way the shot keeps its nominal
+    except (PipelineError, np.linalg.LinAlgError, ValueError, cv2.error) as exc:
+        # cv2.error: solvePnPRefineLM refuses a degenerate re-solve; a FitError (a PipelineError): a fit
+        # whose diagnostics lack what refit_with_pose reads. Either way the shot keeps its nominal
         # fit and says so (with_focal_uncertainty's warning), rather than ending the analysis.
         why = str(exc).strip().splitlines()[-1] if str(exc).strip() else ""
         why = f"{type(exc).__name__}: {why}"[:200]
@@ -115,13 +115,13 @@ def with_focal_uncertainty(flight: Flight, release: Release, report: Calibration
         nominal: the reprojection fit (``fit.fit_reprojection``); any other fit is returned as it is.
 
     Returns:
-        A new ShotFit: the same state, ``covariance`` + the focal term; ``extra`` gains
+        A new ShotFit: the same state, ``covariance`` + the focal term; ``diagnostics`` gains
         ``covariance_focal`` (6, 6), ``covariance_no_focal`` (the nominal covariance),
         ``focal_sigma_rel``, ``focal_source``, ``focal_ms`` (the term's cost), ``focal_steps`` and
         ``focal_evaluations`` (the two refits' Gauss-Newton steps and flight integrations, each
         step also one Jacobian of one batched integration). A shot whose term
         cannot be computed (a degenerate re-solve, a refit that fails) keeps its nominal state and
-        covariance with a warning, and ``extra["focal_error"]`` says why.
+        covariance with a warning, and ``diagnostics.focal_error`` says why.
     """
     del config
     cov = np.asarray(nominal.covariance, dtype=np.float64)
@@ -134,18 +134,17 @@ def with_focal_uncertainty(flight: Flight, release: Release, report: Calibration
     work: dict = {}
     term = focal_term(flight, release, report, ci, nominal, s, info=work)
     ms = (time.perf_counter() - t0) * 1e3
-    extra = dict(nominal.extra)
-    extra.update(focal_sigma_rel=s, focal_source=getattr(report, "focal_source", "unknown"), focal_ms=ms,
-                 covariance_no_focal=cov, focal_steps=work.get("steps", 0),
-                 focal_evaluations=work.get("evaluations", 0))
+    diagnostics = replace(nominal.diagnostics, focal_sigma_rel=s,
+                          focal_source=getattr(report, "focal_source", "unknown"), focal_ms=ms,
+                          covariance_no_focal=cov, focal_steps=work.get("steps", 0),
+                          focal_evaluations=work.get("evaluations", 0))
     if term is None:
         if "error" in work:
-            extra["focal_error"] = work["error"]
-        return replace(nominal, extra=extra, warnings=nominal.warnings + (
+            diagnostics = replace(diagnostics, focal_error=work["error"])
+        return replace(nominal, diagnostics=diagnostics, warnings=nominal.warnings + (
             f"the focal length's uncertainty (+/-{100 * s:.0f} %) could not be propagated: the "
             "uncertainties assume an exact focal length",))
-    extra["covariance_focal"] = term
-    return replace(nominal, covariance=cov + term, extra=extra)
+    return replace(nominal, covariance=cov + term, diagnostics=replace(diagnostics, covariance_focal=term))
 
 
 __all__ = ["focal_term", "with_focal_uncertainty"]

@@ -17,7 +17,7 @@ from worker.pipeline.fit.flight import fitted_lift, flight_positions
 from worker.pipeline.types import CameraPose, PhysicsParams, Release, ShotFit
 
 
-def _finite_or_none(x: float) -> float | None:
+def _finite_or_none(x: float | None) -> float | None:
     return float(x) if x is not None and math.isfinite(float(x)) else None
 
 
@@ -161,7 +161,7 @@ def _uncertainty(fit: ShotFit) -> dict:
         unc = {"speed_mps": float(sa[0]), "elevation_deg": float(sa[1]), "azimuth_deg": float(sa[2]),
                "position_m": [float(s) for s in np.sqrt(np.clip(np.diag(cov)[:3], 0, None))],
                "velocity_mps": [float(s) for s in np.sqrt(np.clip(np.diag(cov)[3:], 0, None))],
-               "time_s": _finite_or_none(fit.extra.get("release_time_sigma_s", float("nan")))}
+               "time_s": _finite_or_none(fit.diagnostics.release_time_sigma_s)}
     return unc
 
 
@@ -169,8 +169,9 @@ def _release_frame(fit: ShotFit, fps: float, release: Release | None) -> int:
     """The release's frame: the release's own, else the first fitted frame, else the frame at its time."""
     if release is not None:
         return int(release.frame)
-    if "frames" in fit.extra and len(fit.extra["frames"]):
-        return int(fit.extra["frames"][0])       # the first fitted (free-flight) frame
+    frames = fit.diagnostics.frames
+    if frames is not None and len(frames):
+        return int(frames[0])       # the first fitted (free-flight) frame
     return int(math.ceil(fit.release_time_s * fps - 1e-6))
 
 
@@ -190,6 +191,7 @@ def _fit_document(fit: ShotFit) -> dict:
     fit_doc = {"method": fit.method, "rmse_px": _finite_or_none(fit.rmse_px), "n_points": fit.n_points}
     for key in ("sigma_uv_px", "sigma_r_px", "rmse_radius_px", "lift_mps2", "lift_linear_per_s", "depth_m",
                 "release_time_sigma_s", "readout_s"):  # no timings: the same clip gives the same document
-        if key in fit.extra:
-            fit_doc[key] = _finite_or_none(fit.extra[key])
+        value = getattr(fit.diagnostics, key)
+        if value is not None:
+            fit_doc[key] = _finite_or_none(value)
     return fit_doc

@@ -110,20 +110,23 @@ def _perturbed_flights(shot_fit: ShotFit, times: np.ndarray) -> tuple[np.ndarray
     steps (n,) and the parameters' covariance (n, n). The parameters are the release state and, when
     fitted, the lift; the covariance is the fit's own plus the camera pose's (the release-time term
     is left out: it moves the release along the flight, not the flight)."""
-    ex = shot_fit.extra
-    cov6 = np.asarray(ex.get("covariance_fit_only", shot_fit.covariance), dtype=np.float64)
-    cov_pose = np.asarray(ex.get("covariance_pose", np.zeros((6, 6))), dtype=np.float64)
+    diag = shot_fit.diagnostics
+    cov6 = np.asarray(shot_fit.covariance if diag.covariance_fit_only is None else diag.covariance_fit_only,
+                      dtype=np.float64)
+    cov_pose = np.asarray(np.zeros((6, 6)) if diag.covariance_pose is None else diag.covariance_pose,
+                          dtype=np.float64)
     if cov_pose.shape == (6, 6) and np.all(np.isfinite(cov_pose)):
         cov6 = cov6 + cov_pose
-    lift_k = float(ex.get("lift_linear_per_s", 0.0) or 0.0)
-    lift_sigma = float(ex.get("lift_sigma", 0.0) or 0.0)
+    lift_k = float(diag.lift_linear_per_s or 0.0)
+    lift_sigma = float(diag.lift_sigma_per_s or 0.0)
     n_par = 7 if lift_sigma > 0 else 6
     C = np.zeros((n_par, n_par))
     if cov6.shape == (6, 6) and np.all(np.isfinite(cov6)):
         C[:6, :6] = cov6
     if n_par == 7:
         C[6, 6] = lift_sigma**2
-        cross = np.asarray(ex.get("covariance_state_lift", np.zeros(6)), dtype=np.float64).reshape(-1)
+        cross = np.asarray(np.zeros(6) if diag.covariance_state_lift is None else diag.covariance_state_lift,
+                           dtype=np.float64).reshape(-1)
         if cross.shape == (6,) and np.all(np.isfinite(cross)):
             C[:6, 6] = C[6, :6] = cross
     steps = np.maximum(1e-4, 0.1 * np.sqrt(np.clip(np.diag(C), 0.0, None)))
@@ -182,7 +185,7 @@ def _predict_with_spread(shot_fit: ShotFit, pose: Any, times: np.ndarray
     """The fitted flight imaged at ``times``: centres (N, 2), radii (N,), the 2x2 covariance of each
     centre (N, 2, 2) and the 1-sigma of each radius (N,), linearly from :func:`_perturbed_flights`."""
     P, steps, C = _perturbed_flights(shot_fit, times)
-    uv, r = ball_image(pose, P, shot_fit.physics.radius_m, bool(shot_fit.extra.get("silhouette", True)))
+    uv, r = ball_image(pose, P, shot_fit.physics.radius_m, shot_fit.diagnostics.silhouette is not False)
     J = (uv[1::2] - uv[2::2]) / (2.0 * steps[:, None, None])          # (n, N, 2)
     S = np.einsum("jna,jk,knb->nab", J, C, J)
     Jr = (r[1::2] - r[2::2]) / (2.0 * steps[:, None])                   # (n, N)
@@ -198,7 +201,7 @@ def _gated(shot_fit: ShotFit, pose: Any, pool: Sequence[Observation], readout_s:
     uv_p, r_p, S, sd_r = _predict_with_spread(shot_fit, pose, times)
     obs_uv = np.array([[o.u, o.v] for o in pool])
     obs_r = np.array([o.radius_px for o in pool])
-    sigma_uv = float(shot_fit.extra.get("sigma_uv_px", 1.0) or 1.0)
+    sigma_uv = float(shot_fit.diagnostics.sigma_uv_px or 1.0)
     y = obs_uv - uv_p
     floor = (p.floor_radii * r_p) ** 2 + sigma_uv**2
     S = S + floor[:, None, None] * np.eye(2)[None]
@@ -244,8 +247,9 @@ def _first_run(pool: Sequence[Observation], ok: np.ndarray, d2: np.ndarray, min_
 
 
 def _own_rms(shot_fit: ShotFit, frames: set[int]) -> float:
-    fr = np.asarray(shot_fit.extra.get("frames", []), dtype=np.int64)
-    res = np.asarray(shot_fit.extra.get("residuals_px", np.zeros((0, 2))), dtype=np.float64)
+    diag = shot_fit.diagnostics
+    fr = np.asarray([] if diag.frames is None else diag.frames, dtype=np.int64)
+    res = np.asarray(np.zeros((0, 2)) if diag.residuals_px is None else diag.residuals_px, dtype=np.float64)
     sel = np.isin(fr, sorted(frames))
     if not np.any(sel):
         return float("nan")
@@ -330,7 +334,7 @@ def _join_rounds(s: _Shot, shot_fit: ShotFit, pool: Sequence[Observation]
     """Join-and-refit rounds up to the fitted flight's first possible contact: (joined, last refit)."""
     p = s.p
     own_tracks = {o.track_id for o in s.own}
-    readout = float(shot_fit.extra.get("readout_s", 0.0) or 0.0)
+    readout = float(shot_fit.diagnostics.readout_s or 0.0)
     height_px = float(s.report.pose.intrinsics.image_size[1])
     cands = sorted((o for o in pool if o.source == "detected" and math.isfinite(o.radius_px)
                     and math.isfinite(o.u) and math.isfinite(o.v) and o.track_id not in own_tracks),
@@ -420,15 +424,16 @@ def _refit_with(own: tuple[Observation, ...], joined: list[Observation], run: li
             trial = fit_flight(_flight_with(own, joined + run, p), rel, report, ci, config, "reprojection")
         except PipelineError:
             return None, [], cut
-        fitted = set(np.asarray(trial.extra.get("frames", []), dtype=np.int64).tolist())
+        trial_frames = trial.diagnostics.frames
+        fitted = set(np.asarray([] if trial_frames is None else trial_frames, dtype=np.int64).tolist())
         kept = [o for o in run if o.frame in fitted]
         if len(kept) < len(run):
             run, cut = kept, True        # the fit cut the run's end: it left the flight there
             continue
         if _explained(trial, joined + run, own_frames, rms0, p):
             return trial, run, cut
-        fr = np.asarray(trial.extra["frames"], dtype=np.int64)
-        res = np.hypot(*np.asarray(trial.extra["residuals_px"], dtype=np.float64).T)
+        fr = np.asarray(trial.diagnostics.frames, dtype=np.int64)
+        res = np.hypot(*np.asarray(trial.diagnostics.residuals_px, dtype=np.float64).T)
         by_frame = dict(zip(fr.tolist(), res.tolist(), strict=True))
         bad = next((k for k, o in enumerate(run) if by_frame[o.frame] > p.explained_radii * o.radius_px), None)
         run, cut = run[:bad if bad is not None else len(run) - 1], True
@@ -443,8 +448,9 @@ def _explained(trial: ShotFit, run: Sequence[Observation], own_frames: set[int],
     rms_own = _own_rms(trial, own_frames)
     if not math.isfinite(rms_own) or rms_own > p.max_rms_growth * rms0 + p.rms_slack_px:
         return False
-    fr = np.asarray(trial.extra["frames"], dtype=np.int64)
-    res = np.asarray(trial.extra["residuals_px"], dtype=np.float64)
+    diag = trial.diagnostics
+    fr = np.asarray(diag.frames, dtype=np.int64)
+    res = np.asarray(diag.residuals_px, dtype=np.float64)
     run_frames = [o.frame for o in run]
     e = np.hypot(*res[np.isin(fr, run_frames)].T)
     r = float(np.median([o.radius_px for o in run]))
@@ -452,8 +458,9 @@ def _explained(trial: ShotFit, run: Sequence[Observation], own_frames: set[int],
             and float(np.sqrt(np.mean(e**2))) <= math.sqrt(p.gate_chi2) * p.floor_radii * r):
         return False
     # the size too: a ball at another depth on the same rays fits the centres, not the radii
-    er = np.asarray(trial.extra.get("radius_residuals_px", np.zeros(fr.size)), dtype=np.float64)
+    er = np.asarray(np.zeros(fr.size) if diag.radius_residuals_px is None else diag.radius_residuals_px,
+                    dtype=np.float64)
     er = er[np.isin(fr, run_frames)]
     er = er[np.isfinite(er)]
-    sigma_r = float(trial.extra.get("sigma_r_px", 0.5) or 0.5)
+    sigma_r = float(diag.sigma_r_px or 0.5)
     return not er.size or float(np.sqrt(np.mean(er**2))) <= max(3.0 * sigma_r, p.radius_tol * r)
