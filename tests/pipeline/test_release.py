@@ -285,3 +285,27 @@ def test_release_bracketed_by_the_held_balls_last_observations(seed: int) -> Non
     assert release.release_from_held_tail(flight, r, held, fps, blocked=[gap]) is None
     # and a release the flight's own track timed is left alone
     assert release.release_from_held_tail(flight, replace(r, method="kinematic"), held, fps) is None
+
+
+# A real track (chonyy ball.mp4, 30 fps, frames 280-307 as tracked: frame, u, v, radius px) that starts with the
+# ball still in the shooter's hands: pushed up from near rest over frames 280-285, free from 286 (judged
+# by eye, docs/real-judgements). The push builds up, so its MEAN extra acceleration stays under
+# HAND_MIN_G, but the release is abrupt and the first samples lie 5-30 px (up to 2 ball radii) off the
+# free flight carried back: a hand's push, not a detector's error.
+_REAL_PUSH_TRACK = (
+    (280, 279.12, 112.79, 13.61), (281, 278.83, 108.04, 13.84), (282, 279.38, 102.26, 13.81), (283, 281.07, 94.87, 13.62),
+    (284, 283.84, 84.79, 13.42), (285, 288.45, 71.57, 13.10), (286, 295.18, 59.28, 12.64), (287, 301.79, 48.54, 12.30),
+    (288, 308.25, 39.42, 12.08), (289, 313.90, 32.23, 11.70), (290, 319.51, 26.18, 11.43), (291, 324.98, 21.34, 11.05),
+    (292, 330.03, 17.62, 10.88), (293, 335.06, 14.95, 10.68), (294, 339.85, 13.28, 10.34), (295, 344.44, 12.60, 10.11),
+    (296, 349.13, 12.58, 9.92), (297, 353.58, 13.54, 9.67), (298, 357.73, 14.95, 9.55), (299, 361.80, 17.08, 9.45),
+    (300, 366.01, 19.92, 9.28), (301, 369.98, 23.42, 9.05), (302, 373.76, 27.54, 8.98), (303, 377.46, 32.23, 8.89),
+    (304, 381.25, 37.41, 8.72), (305, 385.03, 43.20, 8.58), (306, 388.61, 49.75, 8.36), (307, 392.05, 56.69, 8.38),
+)
+
+
+def test_a_push_from_rest_at_the_track_start_is_a_hand_phase() -> None:
+    fps = 30.0
+    obs = tuple(Observation(f, f / fps, float(u), float(v), r, "detected") for f, u, v, r in _REAL_PUSH_TRACK)
+    r = find_release(Flight(obs), fps)
+    assert r.method == "kinematic", r
+    assert abs(r.frame - 286) <= 1, r

@@ -414,8 +414,9 @@ def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) ->
             detail = detail_w
             method = "kinematic+wrist"
 
+    radii = np.array([obs[i].radius_px for i in det])
     if (detail is None or detail.n_hand == 0 or detail.delta_chi2 < 9.0
-            or detail.hand_ratio < HAND_MIN_G):
+            or (detail.hand_ratio < HAND_MIN_G and not _pushed_off_the_flight(detail, t, uv, radii))):
         # No hand phase in the track: the ball was already flying at its first sample (or the flight
         # is too short to tell). The chi^2 gain alone does not show a hand: on real footage the
         # detector's errors are correlated from frame to frame (differences understate them) and the
@@ -465,6 +466,38 @@ HELD_TAIL_MAX_RADII = 3.0      # ...its last position within this many ball radi
 HELD_TAIL_RADIUS_TOL = 0.25    # ...and its apparent radius within this fraction of the flight's
 HELD_TAIL_FIT_S = 0.3          # the flight is carried back by a parabola fitted over its first this long
 HELD_TAIL_MIN_FIT = 6          # ...on at least this many detected samples
+
+
+def _pushed_off_the_flight(detail: ReleaseDetail, t: np.ndarray, uv: np.ndarray, radii: np.ndarray) -> bool:
+    """Whether a hand phase too weak on average for ``HAND_MIN_G`` is still plainly a hand's push.
+
+    The mean extra acceleration of a short push that builds up over a few frames (the ball starts
+    from rest in the hands) can stay under ``HAND_MIN_G`` while the release itself is abrupt: the
+    acceleration jumps at the change point (``JUMP_Z_ABRUPT``, ``JUMP_MIN_G``, the thresholds of an
+    abrupt release) and the samples before it lie off the free flight carried back by more than the
+    ball's own radius. A detector's error or a bent track is a pixel, not a ball's width: only a hand
+    moves the ball that far off its flight.
+
+    Args:
+        detail: the change-point profile of the flight.
+        t: float64 (N,) times of the detected samples, seconds.
+        uv: float64 (N, 2) their image positions, pixels.
+        radii: float64 (N,) their apparent radii, pixels (NaN where unmeasured).
+    """
+    if detail.jump_z < JUMP_Z_ABRUPT or detail.jump_ratio < JUMP_MIN_G:
+        return False
+    free = t > detail.t_release_s
+    hand = ~free
+    if free.sum() < 4 or not hand.any():
+        return False
+    tf = t[free] - detail.t_release_s
+    off = 0.0
+    for k in range(2):
+        c = np.polyfit(tf, uv[free, k], 2)
+        dev = np.polyval(c, t[hand] - detail.t_release_s) - uv[hand, k]
+        off = max(off, float(np.max(np.abs(dev))))
+    r = float(np.nanmedian(radii)) if np.isfinite(radii).any() else float("nan")
+    return bool(np.isfinite(r) and off > r)
 
 
 def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observation], fps: float,
