@@ -25,7 +25,7 @@ from worker.pipeline.camera import lens_presets
 from worker.pipeline.camera.calibration_file import load_calibration
 from worker.pipeline.camera.focal import GYROFLOW_FOCAL_SIGMA_REL
 from worker.pipeline.camera.frames import from_user_frame
-from worker.pipeline.camera.intrinsics import load_gyroflow_profile, scale_intrinsics
+from worker.pipeline.camera.intrinsics import fit_preset, load_gyroflow_profile
 from worker.pipeline.camera.projection import project_points
 from worker.pipeline.camera.solve import report_to_dict, solve_calibration
 from worker.pipeline.errors import CalibrationError, PipelineError
@@ -134,14 +134,15 @@ def _intrinsics_dict(intr: Any) -> dict[str, Any]:
 
 
 def lens_presets_for(width: int | None, height: int | None) -> list[dict[str, Any]]:
-    """Lens presets as typed intrinsics, scaled to the video when the aspect ratio matches."""
+    """Lens presets as typed intrinsics, fitted to the video (``intrinsics.fit_preset``: scaled, turned for
+    a portrait frame, or scaled by the width for a frame a few rows off the preset's aspect)."""
     out = []
     for name in lens_presets.preset_names():
         intr = lens_presets.get_preset(name)
         scaled = False
         if width and height:
             try:
-                new = scale_intrinsics(intr, int(width), int(height))
+                new = fit_preset(intr, int(width), int(height))
                 scaled = new.image_size != intr.image_size
                 intr = new
             except CalibrationError:

@@ -448,3 +448,30 @@ def test_focal_length_estimated_for_a_phone_without_profile() -> None:
     doc["points"] = doc["points"][:5]
     with pytest.raises(CalibrationError, match="not all in one plane"):
         C.load_calibration(doc)
+
+
+@pytest.mark.parametrize(("size", "fx", "centre"), [
+    ((960, 544), 721.0, (479.5, 271.5)),        # 16:9 padded to a macroblock multiple (real clip)
+    ((640, 368), 1442.0 / 3, (319.5, 183.5)),   # the same at 640 wide (real clip)
+    ((720, 1280), 1442.0 * 720 / 1080, (359.5, 639.5)),    # portrait: the sensor turned
+    ((2160, 3840), 2884.0, (1079.5, 1919.5)),   # portrait 4K
+], ids=["960x544", "640x368", "portrait", "portrait-4k"])
+def test_a_phone_preset_fits_padded_and_portrait_frames(size: tuple[int, int], fx: float,
+                                                        centre: tuple[float, float]) -> None:
+    from worker.pipeline.camera import calibration_file as F
+
+    doc = {"image_size": list(size), "intrinsics": {"preset": "phone-main-1080p"},
+           "points": [{"name": f"p{i}", "world": [float(i % 3), 0.0, float(i // 3)],
+                       "image": [50.0 + 40 * i, 60.0 + 25 * (i % 2)]} for i in range(5)]}
+    intr = F.load_calibration(doc, video_size=size).intrinsics
+    assert intr.image_size == size
+    assert intr.fx == pytest.approx(fx) and intr.fy == pytest.approx(fx)
+    assert (intr.cx, intr.cy) == pytest.approx(centre)
+
+
+def test_a_phone_preset_is_still_refused_on_a_4_3_frame() -> None:
+    from worker.pipeline.camera import intrinsics as I
+    from worker.pipeline.camera import lens_presets
+
+    with pytest.raises(CalibrationError, match="aspect ratios differ"):
+        I.fit_preset(lens_presets.get_preset("phone-main-1080p"), 640, 480)

@@ -17,6 +17,10 @@ from worker.pipeline.types import Intrinsics
 
 # Relative aspect-ratio difference tolerated when scaling a calibration to another resolution.
 _ASPECT_TOL = 2e-3
+# ...and when fitting a lens PRESET to a video: phones and editors pad or crop a few rows to a
+# macroblock multiple (960x544, 640x368 for 16:9) or letterbox; a preset is only known to +-10 % anyway,
+# so such a frame takes the preset scaled by its width about the frame's centre.
+_PRESET_ASPECT_TOL = 0.03
 
 
 def aspect_matches(a: tuple[int, int], b: tuple[int, int]) -> bool:
@@ -45,6 +49,27 @@ def scale_intrinsics(intr: Intrinsics, width: int, height: int) -> Intrinsics:
     sy = height / intr.image_size[1]
     return Intrinsics(intr.model, intr.fx * sx, intr.fy * sy, (intr.cx + 0.5) * sx - 0.5,
                       (intr.cy + 0.5) * sy - 0.5, tuple(intr.dist), (int(width), int(height)))
+
+
+def fit_preset(intr: Intrinsics, width: int, height: int) -> Intrinsics:
+    """A lens preset on a video of ``width`` x ``height`` pixels.
+
+    A phone records portrait by turning the sensor: a landscape preset on a portrait frame is the same
+    lens turned by 90 deg (focal lengths and principal point swapped; radial distortion does not
+    change, a preset with tangential terms is not turned). A frame within ``_PRESET_ASPECT_TOL`` of the
+    preset's aspect (a few rows padded or cropped to a codec's block size) takes the preset scaled by
+    the width about the frame's centre. Anything else is refused as by ``scale_intrinsics``.
+    """
+    w0, h0 = intr.image_size
+    dist = tuple(intr.dist)
+    if (height > width) != (h0 > w0) and all(abs(d) == 0.0 for d in dist[2:4]):
+        intr = Intrinsics(intr.model, intr.fy, intr.fx, intr.cy, intr.cx, dist, (h0, w0))
+        w0, h0 = h0, w0
+    if aspect_matches((width, height), (w0, h0)) or abs(width / height - w0 / h0) > _PRESET_ASPECT_TOL * (w0 / h0):
+        return scale_intrinsics(intr, width, height)
+    s = width / w0
+    return Intrinsics(intr.model, intr.fx * s, intr.fy * s, (intr.cx + 0.5) * s - 0.5,
+                      (intr.cy + 0.5 - 0.5 * h0) * s + 0.5 * height - 0.5, dist, (int(width), int(height)))
 
 
 def load_gyroflow_profile(src: str | Path | Mapping[str, Any], video_size: tuple[int, int] | None = None
@@ -110,7 +135,7 @@ def parse_intrinsics(value: Any, image_size: tuple[int, int] | None, base: Path 
         return _gyroflow_intrinsics(doc, image_size)
     if "preset" in value:
         intr = lens_presets.get_preset(str(value["preset"]))
-        return scale_intrinsics(intr, *image_size) if image_size is not None else intr
+        return fit_preset(intr, *image_size) if image_size is not None else intr
     model = value.get("model", "pinhole")
     if model not in ("pinhole", "fisheye"):
         raise fail(f"intrinsics.model must be 'pinhole' or 'fisheye', got {model!r}")
