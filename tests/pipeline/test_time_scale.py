@@ -65,3 +65,11 @@ def test_rescaled_puts_the_clip_in_real_time_and_keeps_frame_numbers() -> None:
     assert all(math.isclose(b.time_s, 2.0 * a.time_s) for a, b in zip(obs, obs2, strict=True))
     assert all(math.isclose(o.time_s, o.frame / info2.fps_float) for o in obs2)
     assert time_scale.file_rate(info2) == 60
+
+
+def test_the_warning_says_faster_or_slower() -> None:
+    fast = time_scale.warning(2.0, measured=True)
+    slow = time_scale.warning(0.25, measured=True)
+    assert "2x faster than real time" in fast and "about 4 g" in fast
+    assert "4x slower than real time (slow motion)" in slow and "faster" not in slow
+    assert "as the option time_scale says" in time_scale.warning(0.5, measured=False)

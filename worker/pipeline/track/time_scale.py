@@ -162,9 +162,10 @@ def file_rate(info: VideoInfo) -> Fraction:
 
 
 def warning(factor: float, measured: bool) -> str:
-    """What a user reads when the clip's time was corrected."""
-    why = ("measured from the ball: a free ball falls at g, and in this clip's time it falls at "
-           f"{factor * factor:.1f} g" if measured else "as the option time_scale says")
-    return (f"the clip plays {factor:g}x faster than real time ({why}); times and speeds are given in "
-            "real time, frame numbers are the file's. Set the option time_scale to 1 to turn this off, "
-            "or to the clip's known speed-up")
+    """What a user reads when the clip's time was corrected (``factor``: real seconds per clip second)."""
+    why = ("measured from the ball: a free ball falls at g, and in this clip's time it falls at about "
+           f"{factor * factor:.2g} g" if measured else "as the option time_scale says")
+    pace = (f"{factor:g}x faster than real time" if factor > 1.0
+            else f"{1.0 / factor:g}x slower than real time (slow motion)")
+    return (f"the clip plays {pace} ({why}); times and speeds are given in real time, frame numbers are "
+            "the file's. Set the option time_scale to 1 to turn this off, or to the clip's known speed-up")
