@@ -230,7 +230,8 @@ def _decided_fit(flight: Flight, rel: Release, report: CalibrationReport, ci: Ca
         warnings.append(f"flight at frame {flight.start_frame} skipped: {exc}")
         return None
     shot = shot_document(shot_fit, report.pose, frames, fps, rim=rim, release=rel)
-    reason = decide.plausible(shot, _rim_height(rim)) or decide.bounce_reason(flight, rel)
+    reason = decide.plausible(shot, _rim_height(rim)) or decide.starts_at_ring(shot, rim) \
+        or decide.bounce_reason(flight, rel)
     if reason is not None:
         warnings.append(f"flight at frames {flight.start_frame}-{flight.end_frame} is not a shot: {reason}")
         return None

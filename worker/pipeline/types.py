@@ -229,6 +229,9 @@ class Flight:
     """A contiguous run of observations that looks like one ball in the air (candidate shot)."""
 
     observations: tuple[Observation, ...]
+    #: the first frame of the part the splitter found ballistic (None: not known); the track before it
+    #: is the hand phase or a part too rough to tell
+    ballistic_start_frame: int | None = None
 
     @property
     def start_frame(self) -> int:

@@ -47,6 +47,11 @@ class ClassicParams:
         contrast_min_quality: circle quality (``_refine``) a colourless candidate near the
             prediction needs (on the real clips the backlit ball in the sky scores 0.81-0.90, the
             washed-out indoor ball 0.71-0.83, a dark leg next to a drifting prediction 0.61).
+        contrast_min_quality_at_hint, contrast_at_hint_radii: the quality a colourless candidate
+            needs when its centre lies within this many predicted radii of the prediction: there
+            the place, the size and the motion already say "ball", and a fast ball's motion blur
+            (its outline smeared along the flight: 0.59-0.74 on a ball crossing the sky at 30 px a
+            frame in one real clip) costs the circle fit more than any misplaced guess would pass.
         contrast_min_coverage: fraction of the rays that must find an edge in that fit (the ball
             in front of a roof of its own brightness shows half its outline).
         contrast_min_motion: fraction of the fitted disk that must differ from the background.
@@ -77,6 +82,8 @@ class ClassicParams:
     contrast_radii: float = 2.0
     contrast_radius_range: tuple[float, float] = (0.75, 1.33)
     contrast_min_quality: float = 0.68
+    contrast_min_quality_at_hint: float = 0.55
+    contrast_at_hint_radii: float = 0.35
     contrast_min_coverage: float = 0.4
     contrast_min_motion: float = 0.8
     contrast_skip_score: float = 0.3
@@ -433,7 +440,9 @@ class ClassicBallDetector:
             if not (lo * r_h <= r <= hi * r_h) or math.hypot(u - u_h, v - v_h) > p.contrast_radii * r_h:
                 continue
             cf, mf = self._support(colour, fg, (u - origin[0], v - origin[1]), r)
-            if quality < p.contrast_min_quality or mf < p.contrast_min_motion or cf > p.contrast_max_colour:
+            q_min = p.contrast_min_quality_at_hint if math.hypot(u - u_h, v - v_h) <= p.contrast_at_hint_radii * r_h \
+                else p.contrast_min_quality
+            if quality < q_min or mf < p.contrast_min_motion or cf > p.contrast_max_colour:
                 continue
             score = 0.8 * quality * mf
             out.append(Detection(u=u, v=v, radius_px=r, score=float(min(1.0, max(0.0, score)))))

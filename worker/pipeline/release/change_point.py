@@ -51,6 +51,8 @@ WRIST_MARGIN = 1.0        # the wrist is "off the ball" beyond (1 + margin) ball
 JUMP_Z_ABRUPT = 3.0       # significance of the acceleration jump that marks an abrupt release
 FADING_TIME_SIGMA_S = 0.03  # 1-sigma of a fading release timed from the ball (docs/physics.md, P13: 15-45 ms)
 JUMP_MIN_G = 1.0          # ...and its least size, in units of the free flight's image acceleration
+PUSH_OFF_RADII = 2.0      # a rough hand phase: its samples this many radii off the flight carried back...
+PUSH_MIN_SAMPLES = 3      # ...at least this many of them (see _pushed_off_the_flight)
 HAND_MIN_G = 2.0          # least mean extra acceleration of a hand phase along the ball's path, same units
                           # (synthetic and rendered pushes: 2.6-7; the real indoor free flight's hinge: 1.5)
 
@@ -422,7 +424,13 @@ def find_release(flight: Flight, fps: float, wrist: WristTrack | None = None) ->
         # detector's errors are correlated from frame to frame (differences understate them) and the
         # image track bends off a cubic, so a hinge that explains a pixel of misfit is "significant"
         # at any sigma the differences give; a push is several g of extra acceleration, a bend is not.
-        t_r = float(t[0]) if t_wrist is None else min(float(t[0]), t_wrist)
+        # Where the splitter found the track ballistic from: the track's start when it starts in
+        # flight, else past a held phase too rough or too short for a change point (the search
+        # back from a flight finds the ball in the hands at the set point).
+        t_start = float(t[0])
+        if flight.ballistic_start_frame is not None:
+            t_start = next((float(tt) for tt, ff in zip(t, frames, strict=True) if ff >= flight.ballistic_start_frame), t_start)
+        t_r = t_start if t_wrist is None else min(t_start, t_wrist)
         conf = 0.3
         sig_t = float("nan")
         method = "kinematic:track-start" if t_wrist is None else "wrist"
@@ -476,7 +484,11 @@ def _pushed_off_the_flight(detail: ReleaseDetail, t: np.ndarray, uv: np.ndarray,
     acceleration jumps at the change point (``JUMP_Z_ABRUPT``, ``JUMP_MIN_G``, the thresholds of an
     abrupt release) and the samples before it lie off the free flight carried back by more than the
     ball's own radius. A detector's error or a bent track is a pixel, not a ball's width: only a hand
-    moves the ball that far off its flight.
+    moves the ball that far off its flight. When the hand phase's own samples are rough (fingers over
+    the ball: the measured centre jitters by a few pixels, the noise estimate from the differences
+    grows and the jump loses its significance), a jump of at least ``JUMP_MIN_G`` still stands when
+    at least ``PUSH_MIN_SAMPLES`` samples before it lie more than ``PUSH_OFF_RADII`` radii off the
+    flight carried back: a hand phase tracked that long and that far off is no detector's error.
 
     Args:
         detail: the change-point profile of the flight.
@@ -484,20 +496,23 @@ def _pushed_off_the_flight(detail: ReleaseDetail, t: np.ndarray, uv: np.ndarray,
         uv: float64 (N, 2) their image positions, pixels.
         radii: float64 (N,) their apparent radii, pixels (NaN where unmeasured).
     """
-    if detail.jump_z < JUMP_Z_ABRUPT or detail.jump_ratio < JUMP_MIN_G:
+    if detail.jump_ratio < JUMP_MIN_G:
         return False
     free = t > detail.t_release_s
     hand = ~free
     if free.sum() < 4 or not hand.any():
         return False
     tf = t[free] - detail.t_release_s
-    off = 0.0
+    dev = np.zeros(int(hand.sum()))
     for k in range(2):
         c = np.polyfit(tf, uv[free, k], 2)
-        dev = np.polyval(c, t[hand] - detail.t_release_s) - uv[hand, k]
-        off = max(off, float(np.max(np.abs(dev))))
+        dev = np.maximum(dev, np.abs(np.polyval(c, t[hand] - detail.t_release_s) - uv[hand, k]))
     r = float(np.nanmedian(radii)) if np.isfinite(radii).any() else float("nan")
-    return bool(np.isfinite(r) and off > r)
+    if not np.isfinite(r):
+        return False
+    if detail.jump_z >= JUMP_Z_ABRUPT:
+        return bool(float(dev.max()) > r)
+    return int(np.count_nonzero(dev > PUSH_OFF_RADII * r)) >= PUSH_MIN_SAMPLES
 
 
 def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observation], fps: float,

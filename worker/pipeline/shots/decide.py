@@ -1,8 +1,8 @@
 """The shot decision: which fitted flights are reported as shots (docs/engine.md, shot decision).
 
 A flight is a shot only when its reprojection fit is ballistic, its speed is plausible, it leaves
-upward, it rises to the rim's height when the calibration names the rim, its start is not a bounce
-(:func:`bounce_reason`) and it does not overlap another shot's track (:func:`drop_overlapping`); every
+upward from above the knees and rises to the rim's height when the calibration names the rim, it does not start at
+the ring moving away from it (:func:`starts_at_ring`), its start is not a bounce (:func:`bounce_reason`) and it does not overlap another shot's track (:func:`drop_overlapping`); every
 dropped flight gives a warning.
 """
 
@@ -30,6 +30,23 @@ _MIN_ELEVATION_DEG = 10.0
 #: The margin covers a weak calibration's height error (the apex of a shot that just reaches the
 #: ring; on the real clips, shots peak 0.6-2 m above the rim, tosses and bounces 0.8-1.6 m below).
 APEX_BELOW_RIM_M = 0.5
+#: A hand lets a shot go above the knees (an underhand free throw leaves at hip height, about
+#: 0.9 m; a jump shot at 2-3 m): a flight whose fitted start is lower than this left the floor (a
+#: bounce up from the ground, often after a rebound), whatever its speed. The margin covers a weak
+#: calibration's height error (0.2-0.3 m on the real clips). Judged only where the calibration names
+#: the rim, so that the floor is the plane y = 0 of a court.
+MIN_RELEASE_HEIGHT_M = 0.6
+#: A ball whose flight starts this close to the ring (horizontally, metres from the rim centre, and
+#: no lower than ``AT_RING_BELOW_M`` under it) came off the ring or the board, unless it leaves
+#: toward the ring from below ``AT_RING_ABOVE_M`` over it: a layup is let go 0.5-1 m from the rim
+#: centre, below the ring, moving at it at 2-3 m/s; a ball off the ring leaves from above it (the
+#: two real rebounds fitted 0.2 and 0.7 m from the rim centre, 0.17 and 0.37 m above it, one of
+#: them moving across the ring). A tip-in above the ring is lost to this rule.
+AT_RING_M = 1.0
+AT_RING_BELOW_M = 0.5
+AT_RING_ABOVE_M = 0.1
+#: horizontal speed (m/s) toward the ring below which a flight starting at it is not let go toward it
+_TOWARD_RING_MPS = 1.0
 
 
 def plausible(shot: dict[str, Any], rim_height_m: float | None = None) -> str | None:
@@ -51,12 +68,43 @@ def plausible(shot: dict[str, Any], rim_height_m: float | None = None) -> str | 
         return f"it leaves at {elevation:.0f} deg (falling, not shot upward)"
     if rmse is not None and rmse > MAX_RMSE_PX:
         return f"the flight is not ballistic (fit residual {rmse:.1f} px)"
+    height = (shot.get("release") or {}).get("height_m")
+    if rim_height_m is not None and height is not None and math.isfinite(height) \
+            and height < MIN_RELEASE_HEIGHT_M:
+        return (f"it starts {height:.2f} m above the floor (a ball bounced up from the ground, not released "
+                "by a hand)")
     apex = shot.get("apex_height_m")
     if rim_height_m is not None and apex is not None and math.isfinite(apex) \
             and apex < rim_height_m - APEX_BELOW_RIM_M:
         return (f"it peaks at {apex:.2f} m, {rim_height_m - apex:.2f} m below the rim (a dribble, a toss or a "
                 "bounce, not a shot)")
     return None
+
+
+def starts_at_ring(shot: dict[str, Any], rim: Sequence[float] | np.ndarray | None) -> str | None:
+    """Why a fitted flight is a ball coming off the ring or the board (None: it is not).
+
+    Args:
+        shot: the shot's document (``release.position_m`` and ``velocity_mps``, court metres, y up).
+        rim: the rim centre (x, y, z) in the calibration's frame, or None (not judged).
+    """
+    rel = shot.get("release") or {}
+    p, vel = rel.get("position_m"), rel.get("velocity_mps")
+    if rim is None or p is None or vel is None or any(c is None for c in (*p, *vel)):
+        return None
+    p0, v0, c = np.asarray(p, float), np.asarray(vel, float), np.asarray(rim, float)
+    to_rim = np.array([c[0] - p0[0], c[2] - p0[2]])
+    dist = float(np.linalg.norm(to_rim))
+    if dist > AT_RING_M or p0[1] < c[1] - AT_RING_BELOW_M:
+        return None
+    v_h = np.array([v0[0], v0[2]])
+    toward = float(v_h @ to_rim) / dist if dist > 1e-6 else 0.0
+    above = p0[1] - c[1]
+    if toward >= _TOWARD_RING_MPS and above <= AT_RING_ABOVE_M:
+        return None  # a layup: let go next to the ring, below it, moving at it
+    how = "above it" if above > AT_RING_ABOVE_M else ("moving away from it" if toward < 0 else "not moving at it")
+    return (f"it starts {dist:.2f} m from the rim centre, {above:+.2f} m from its height, {how} (a ball off "
+            "the ring or the board, not a shot)")
 
 
 def _image_velocity(obs: Sequence[Observation]) -> np.ndarray | None:

@@ -26,6 +26,7 @@ import logging
 import math
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -34,6 +35,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from worker.pipeline.detect.detectors import BallDetector
+from worker.pipeline.track import backfill
 from worker.pipeline.types import Detection, Flight, Observation, PipelineConfig
 
 log = logging.getLogger(__name__)
@@ -65,6 +67,12 @@ class TrackerParams:
             is dropped (and its place is not tried again).
         max_tracks: balls followed at once (new candidates wait while this many are followed).
         roi_radii: search window half-size around a prediction, radii (plus 3 sigma).
+        backfill_frames: when a track is confirmed, the frames before its first detection that are
+            searched again where its motion carried back puts the ball (0: off). A ball is often
+            found only once it flies clear (a colourless one against the sky, motion-blurred, or
+            in the hands); the frames before that hold the start of its flight and its hand phase.
+        backfill_max_bytes: memory the kept frames may take (fewer frames for 4K).
+        backfill_max_misses: consecutive frames without the ball that end the search back.
     """
 
     gate_chi2: float = 16.0
@@ -81,6 +89,9 @@ class TrackerParams:
     roi_radii: float = 2.0
     tentative_max_hits: int = 30
     max_tracks: int = 8
+    backfill_frames: int = 12
+    backfill_max_bytes: int = 400_000_000
+    backfill_max_misses: int = 2
 
 
 def _f_matrix(dt: float) -> np.ndarray:
@@ -135,6 +146,8 @@ class _Tracker:
         self.size: tuple[int, int] | None = None
         # the classic detector refines faster from the tracker's prediction
         self._hints = "hint" in inspect.signature(detector.detect).parameters
+        #: the last frames seen (index, time, image), for the search back from a new track
+        self.recent: deque[Frame] = deque()
 
     # -- filter helpers ---------------------------------------------------------------------------
 
@@ -191,13 +204,29 @@ class _Tracker:
     def step(self, frame_idx: int, time_s: float, frame: np.ndarray) -> None:
         if self.size is None:
             self.size = (frame.shape[1], frame.shape[0])
+        keep = min(self.p.backfill_frames, self.p.backfill_max_bytes // max(1, frame.nbytes))
+        if keep > 0:
+            self.recent.append((frame_idx, time_s, frame))
+            while len(self.recent) > keep + 1:
+                self.recent.popleft()
         for tr in self.tracks:
             self._predict(tr, time_s)
         confirmed = [t.radius for t in self.tracks if t.confirmed]
         if confirmed and hasattr(self.detector, "radius_hint_px"):
             self.detector.radius_hint_px = float(min(confirmed))
-        every = self.p.full_scan_every if self.tracks else self.p.idle_scan_every
+        # Full-frame scans are spaced out only while a confirmed ball was seen in the last frame:
+        # a tentative track (a static speck, a shoe) or a confirmed one coasting on its prediction
+        # follows nothing in play, and the ball may be anywhere (a colourless one is found only by
+        # a full scan), so the scans run as when idle.
+        following = any(t.confirmed and t.misses == 0 for t in self.tracks)
+        every = self.p.full_scan_every if following else self.p.idle_scan_every
         full_scan = self.frame_no % max(1, every) == 0
+        # A track born at the last scan has a place but no velocity yet: its window is searched
+        # around where it was, and a fast ball is already several radii further (a colourless ball
+        # is looked for only near the prediction). The next full-frame scan measures its second
+        # position wherever it is, and two positions give the filter its velocity.
+        if any(not t.confirmed and t.hits < 2 for t in self.tracks):
+            full_scan = True
         # a model without a background costs one inference per call whatever the window: with
         # several balls to look for, one full-frame call is cheaper than a window per ball
         if not getattr(self.detector, "needs_full_frames", True) and len(self.tracks) > 1:
@@ -206,9 +235,19 @@ class _Tracker:
         unmatched = list(self.tracks)
         assigned: dict[int, Detection] = {}
         full_dets: list[Detection] = []
+        doubtful: dict[int, Detection] = {}
         if full_scan:
             full_dets = self.detector.detect(frame, None)
             self._assign(unmatched, full_dets, assigned)
+            if getattr(self.detector, "needs_full_frames", True):
+                # a full-frame measurement of a followed ball whose size is off the track's (a
+                # blurred ball's blob measured at two thirds of its size is still inside the gate)
+                # is measured again in the window, from the prediction (the hint's relaxed colour,
+                # the colourless path); it stands only when the window finds nothing
+                for tr in unmatched:
+                    d = assigned.get(tr.tid)
+                    if d is not None and abs(d.radius_px - tr.radius) > 0.15 * tr.radius:
+                        doubtful[tr.tid] = assigned.pop(tr.tid)
             unmatched = [t for t in unmatched if t.tid not in assigned]
         for tr in unmatched:
             if self._hints:
@@ -219,6 +258,8 @@ class _Tracker:
             taken = [d for d in assigned.values()]
             dets = [d for d in dets if all(math.hypot(d.u - a.u, d.v - a.v) > 0.5 * a.radius_px for a in taken)]
             self._assign([tr], dets, assigned)
+            if tr.tid not in assigned and tr.tid in doubtful:
+                assigned[tr.tid] = doubtful[tr.tid]
         survivors: list[_Track] = []
         for tr in self.tracks:
             det = assigned.get(tr.tid)
@@ -288,6 +329,24 @@ class _Tracker:
             if math.hypot(det.u - first.u, det.v - first.v) >= 0.25 * tr.radius:
                 tr.confirmed = True
         tr.obs.append(Observation(frame_idx, time_s, det.u, det.v, det.radius_px, "detected", det.score, tr.tid))
+        if tr.confirmed and tr.hits == self.p.confirm_hits:
+            self._search_back(tr)
+
+    def _search_back(self, tr: _Track) -> None:
+        """Extend a just-confirmed track back over the kept frames (``backfill.search_back``)."""
+        others = [t for t in (*self.tracks, *self.finished) if t is not tr]
+
+        def taken(frame: int, u: float, v: float, r: float) -> bool:
+            return any(o.frame == frame and o.source == "detected" and math.hypot(o.u - u, o.v - v) < r
+                       for t in others for o in t.obs[-(len(self.recent) + 8):])
+
+        found = backfill.search_back(tr.obs, self.recent, self.detector, self._hints, roi_radii=self.p.roi_radii,
+                                     max_misses=self.p.backfill_max_misses, taken=taken)
+        if found:
+            first = tr.obs[0].frame
+            tr.obs[:0] = [Observation(o.frame, o.time_s, o.u, o.v, o.radius_px, o.source, o.score, tr.tid)
+                          for o in found]
+            log.debug("track %d: %d frames found back from frame %d", tr.tid, len(found), first)
 
     def _refill_gap(self, tr: _Track, det: Detection, frame_idx: int, time_s: float) -> None:
         """Replace a bridged gap's one-sided predictions by a quadratic through both sides."""
@@ -558,7 +617,8 @@ def _track_flights(obs: list[Observation], config: PipelineConfig, fps: float, p
             if prev_kind == "flight":
                 first = flights[-1].observations[0]
                 end_frame = det[b - 1].frame
-                flights[-1] = Flight(tuple(o for o in obs if first.frame <= o.frame <= end_frame))
+                flights[-1] = Flight(tuple(o for o in obs if first.frame <= o.frame <= end_frame),
+                                     flights[-1].ballistic_start_frame)
                 log.info("track %d: flight continues to frame %d", tid, end_frame)
             else:
                 log.debug("track %d: ballistic frames %d-%d ignored: continues an ignored run", tid,
@@ -578,7 +638,7 @@ def _track_flights(obs: list[Observation], config: PipelineConfig, fps: float, p
                 lst.pop(0)
             if len(lst) >= config.min_flight_frames:
                 prev_kind = "flight"
-                flights.append(Flight(tuple(lst)))
+                flights.append(Flight(tuple(lst), det[a].frame))
                 log.info("track %d: flight frames %d-%d (ballistic from %d)", tid, lst[0].frame,
                          lst[-1].frame, det[a].frame)
         else:
@@ -679,7 +739,9 @@ def _shot_reason(t: np.ndarray, u: np.ndarray, v: np.ndarray, r: np.ndarray, a: 
             t0 = det[0].time_s
             for e in other_ends:
                 o = e.obs
-                if 0.0 <= t0 - o.time_s <= 0.15 and math.hypot(det[0].u - o.u, det[0].v - o.v) < 8.0 * rr:
+                # the ball itself: a track of another size (a speck, a head) lost there is not it
+                if 0.0 <= t0 - o.time_s <= 0.15 and math.hypot(det[0].u - o.u, det[0].v - o.v) < 8.0 * rr \
+                        and 0.6 * rr <= e.radius_px <= 1.6 * rr:
                     if _pushed_on(e, vel_start):
                         # the hand's push went on (the ball was lost in the hands) and the flight
                         # leaves the way the ball was being pushed: a release
