@@ -39,7 +39,7 @@ from worker.synth.background import render_background, scene_world
 from worker.synth.camera import TrueCamera
 from worker.synth.physics import BallPath, build_ball_path, release_velocity
 from worker.synth.render import BallRenderer, SensorNoise, SphereMotion, rotation_about
-from worker.synth.scene import Scene, load_scene, scene_from_dict
+from worker.synth.scene import Scene, ShotSpec, load_scene, scene_from_dict
 
 __all__ = ["Scene", "load_scene", "scene_from_dict", "render_scene", "SceneRender", "TRUTH_RATE_HZ",
            "fps_string", "release_frame"]
@@ -202,6 +202,7 @@ class SceneRender:
                                "position_m": [float(x) for x in p.end_position_m],
                                "frame": int(math.floor(Fraction(repr(p.end_time_s)) * self.fps))},
                 **self._rim_plane(p),
+                **_hard_hand(s),
             })
         return {"schema": "monoshot.synth-shots/1", "fps": fps_string(self.fps), "frame_count": self.n_frames,
                 "truth_rate_hz": TRUTH_RATE_HZ, "shots": shots}
@@ -355,6 +356,14 @@ class SceneRender:
             if np.any(m):
                 pos[m] = p.position(times_s[m])
         return self.cam.project(pos)
+
+
+def _hard_hand(shot: ShotSpec) -> dict:
+    """The shot's hand options when any differs from the default (so default scenes' files are unchanged)."""
+    if shot.finger_cover == 0 and not shot.two_hand and shot.follow_through == "away":
+        return {}
+    return {"hard_hand": {"finger_cover": shot.finger_cover, "two_hand": shot.two_hand,
+                          "follow_through": shot.follow_through}}
 
 
 def _g_eff(scene: Scene) -> float:

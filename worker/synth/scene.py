@@ -99,6 +99,14 @@ class ShotSpec:
             zero smoothly, so the ball's acceleration is continuous at release).
         hand: shooting hand, ``right`` or ``left``.
         push_duration_s: set point to release (the strongly accelerating carry).
+        finger_cover: fraction (0..0.6) of the ball's image disc hidden by the hands' fingers, drawn
+            over the ball while it is held and lifted off at release (0: no fingers over the ball).
+        two_hand: a two-hand set shot: the second hand stays on the ball's side until release and
+            follows through with it (instead of coming off 0.1 s before release).
+        follow_through: ``away`` (the hand stops 35 ms after release, see shooter.py) or ``near``
+            (the arm extends two ball radii along the release velocity after release, the fingers
+            pointing at the ball 1 cm off its surface, so the hand stays within about 1 to 2 ball
+            radii of the ball for a few tens of milliseconds without touching it).
     """
 
     release_time_s: float
@@ -110,6 +118,9 @@ class ShotSpec:
     push: str = "abrupt"
     hand: str = "right"
     push_duration_s: float = 0.28
+    finger_cover: float = 0.0
+    two_hand: bool = False
+    follow_through: str = "away"
 
 
 @dataclass(frozen=True)
@@ -298,6 +309,12 @@ class _Reader:
             raise SceneError(f"scene: '{self._p(key)}' must be one of {', '.join(options)}; got {value!r}")
         return str(value)
 
+    def flag(self, key: str, default: Any = ...) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            raise SceneError(f"scene: '{self._p(key)}' must be true or false, got {value!r}")
+        return value
+
     def sub(self, key: str) -> _Reader:
         self.used.add(key)
         return _Reader(self.data[key], self._p(key))
@@ -419,6 +436,9 @@ def _shot(r: _Reader) -> ShotSpec:
         push=r.choice("push", ("abrupt", "fade"), "abrupt"),
         hand=r.choice("hand", ("right", "left"), "right"),
         push_duration_s=r.num("push_duration_s", 0.28, lo=0.12, hi=0.6),
+        finger_cover=r.num("finger_cover", 0.0, lo=0.0, hi=0.6),
+        two_hand=r.flag("two_hand", False),
+        follow_through=r.choice("follow_through", ("away", "near"), "away"),
     )
     r.done()
     if spec.release_position_m[1] < 0.3:
