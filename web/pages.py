@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.templating import Jinja2Templates
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.deps import SessionDep, SettingsDep, cookie_token_ok, require_token, require_token_or_cookie
 from app.errors import NotFound, Unprocessable
@@ -65,12 +65,15 @@ def library_page(request: Request, session: SessionDep) -> HTMLResponse:
     """The library: clips, their latest job, uploads, calibrations, tags."""
     clips = videos.list_videos(session, limit=LIBRARY_CLIPS)
     latest = jobs.latest_jobs_by_video(session, [v.id for v in clips])
-    rows = [{"video": views.video(v), "job": views.job(latest[v.id]) if v.id in latest else None} for v in clips]
+    outcomes = views.outcomes(session, list(latest.values()))
+    job_views = {v.id: {**views.job(latest[v.id], v), "outcome": outcomes.get(latest[v.id].id)}
+                 for v in clips if v.id in latest}
+    rows = [{"video": views.video(v), "job": job_views.get(v.id)} for v in clips]
     cal_list = [views.calibration_brief(c) for c in calibrations.list_calibrations(session, limit=None)]
     return _page(request, "library.html", {
         "title": "Library", "rows": rows, "calibrations": cal_list,
-        "page_data": {"calibrations": cal_list, "videos": [r["video"] for r in rows],
-                      "jobs": {vid: views.job(j) for vid, j in latest.items()}},
+        "page_data": {"calibrations": cal_list, "videos": [r["video"] for r in rows], "jobs": job_views,
+                      "library_clips": LIBRARY_CLIPS},
     })
 
 
@@ -122,8 +125,16 @@ def job_page(request: Request, session: SessionDep, job_id: str) -> HTMLResponse
         return _not_found_page(request, "job")
     return _page(request, "review.html", {
         "title": f"Review {video.original_name if video else job.id}", "job": job, "video": video,
-        "calibration": cal, "page_data": {"job_id": job.id, "video": views.video(video) if video else None},
+        "calibration": cal, "page_data": {"job_id": job.id, "video": views.video(video) if video else None,
+                                           "calibration_id": cal.id if cal else None},
     })
+
+
+@router.get("/favicon.ico", include_in_schema=False)
+def favicon() -> FileResponse:
+    """The icon (the pages link ``/static/favicon.svg``; this answers browsers and tools that ask here)."""
+    return FileResponse(WEB_DIR / "static" / "favicon.svg", media_type="image/svg+xml",
+                        headers={"Cache-Control": "public, max-age=86400"})
 
 
 @router.get("/sessions", response_class=HTMLResponse)
@@ -193,6 +204,16 @@ def review_data(session: SessionDep, settings: SettingsDep, job_id: str) -> JSON
     return JSONResponse(shots.review(session, job_id=job_id, settings=settings))
 
 
+@ui_api.get("/jobs/{job_id}")
+def job_status(session: SessionDep, job_id: str) -> JSONResponse:
+    """The job as the pages show it: state, progress, the error naming the clip (not the stored file),
+    and once it succeeded its ``outcome`` (shot count; without a shot, why: ``views.outcome``)."""
+    job, video, _cal = shots.job_with_refs(session, job_id=job_id)
+    out = views.job(job, video)
+    out["outcome"] = views.outcomes(session, [job]).get(job.id)
+    return JSONResponse(out)
+
+
 class RefitRequest(BaseModel):
     """A coach's correction of one shot version."""
 
@@ -209,6 +230,34 @@ def refit(session: SessionDep, settings: SettingsDep, job_id: str, index: int, b
     return JSONResponse({"shot_id": row.id, "version": row.version, "parent_id": row.parent_id,
                          "speed_mps": row.speed_mps, "elevation_deg": row.elevation_deg,
                          "azimuth_deg": row.azimuth_deg}, status_code=201)
+
+
+class BallClick(BaseModel):
+    """The ball's centre as the coach clicked it in one frame (pixels of the clip), its radius when dragged."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+    frame: int = Field(ge=0)
+    u: float = Field(ge=-1e5, le=1e5)
+    v: float = Field(ge=-1e5, le=1e5)
+    radius_px: float | None = Field(default=None, gt=0, le=1e4)
+
+
+class ManualShotRequest(BaseModel):
+    """A shot fitted by hand: the clicked ball centres and the release frame (default the first click)."""
+
+    clicks: list[BallClick] = Field(min_length=shots.MIN_CLICKS, max_length=2000)
+    release_frame: int | None = Field(default=None, ge=0)
+
+
+@ui_api.post("/jobs/{job_id}/shots/manual")
+def manual_shot(session: SessionDep, settings: SettingsDep, job_id: str, body: ManualShotRequest) -> JSONResponse:
+    """Fit a shot from the ball centres the coach clicked (a new shot, version 1; ``shots.fit_by_hand``)."""
+    row = shots.fit_by_hand(session, job_id=job_id, settings=settings,
+                            clicks=[c.model_dump() for c in body.clicks], release_frame=body.release_frame)
+    return JSONResponse({"shot_id": row.id, "index": row.index, "version": row.version,
+                         "release_frame": row.release_frame, "speed_mps": row.speed_mps,
+                         "elevation_deg": row.elevation_deg, "azimuth_deg": row.azimuth_deg}, status_code=201)
 
 
 class TagsRequest(BaseModel):

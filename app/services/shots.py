@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app import storage
@@ -52,7 +52,7 @@ def shot_doc(settings: Settings, job: Job, row: Shot) -> dict[str, Any] | None:
         shots = (job.result or {}).get("shots") or []
         if 0 <= row.index < len(shots):
             return dict(shots[row.index])
-        return None
+        # else a shot the coach fitted by hand (fit_by_hand): in no result, on disk like a re-fit
     path = storage.refit_path(settings, row.id)
     if not path.is_file():
         return None
@@ -212,6 +212,80 @@ def refit(session: Session, *, job_id: str, index: int, settings: Settings, vers
                                    fsync=True)
     log.info("job %s shot %d: refit version %d (release %s, excluded %s)", job.id, index, row.version,
              release_frame, list(excluded_frames))
+    return row
+
+
+#: Fewest frames in which a coach clicks the ball for a fit by hand (the fit needs 4 from the release on).
+MIN_CLICKS = 5
+
+
+def fit_by_hand(session: Session, *, job_id: str, settings: Settings, clicks: Sequence[Mapping[str, Any]],
+                release_frame: int | None = None) -> Shot:
+    """A shot the engine did not find, fitted from the ball centres a coach clicked: a NEW shot (version 1).
+
+    The clicks go through the coach's re-fit path (``refit_shot`` on a shot whose observations are the
+    clicks, no video decoding); the document is kept like a re-fit's (``storage.refit_path``) and its
+    observations carry ``clicked: true``.
+
+    Args:
+        clicks: ``{frame, u, v, radius_px (optional)}`` in pixels of the clip; one per frame (a later
+            click on the same frame replaces an earlier one).
+        release_frame: the coach's release frame (default: the first clicked frame).
+
+    Raises:
+        NotFound: no such job.
+        Conflict: the job has no result, or its video or calibration is gone.
+        Unprocessable: fewer than ``MIN_CLICKS`` frames, or the engine refuses the fit.
+        NotImplementedYet: the engine has no ``refit_shot``.
+    """
+    from worker.results import RESULT_SCHEMA, ResultFormatError, shot_rows
+
+    try:
+        from worker.pipeline.analyze import refit_shot
+    except ImportError as exc:
+        raise NotImplementedYet("the engine has no refit_shot yet") from exc
+    job, video, cal = job_with_refs(session, job_id=job_id)
+    if str(job.state) != JobState.SUCCEEDED or job.result is None:
+        raise Conflict("the job has no result to add a shot to")
+    if video is None or cal is None:
+        raise Conflict("the job's video or calibration is gone")
+    by_frame: dict[int, Mapping[str, Any]] = {}
+    for c in clicks:
+        frame = int(c["frame"])
+        if frame < 0 or 0 < video.frame_count <= frame:
+            raise Unprocessable(f"frame {frame} is outside the clip (frames 0 to {video.frame_count - 1})")
+        by_frame[frame] = c
+    if len(by_frame) < MIN_CLICKS:
+        raise Unprocessable(f"click the ball in at least {MIN_CLICKS} frames ({len(by_frame)} so far)")
+    # the result's time base: time_s = frame / fps * time_scale (docs/result-format.md)
+    scale = float(((job.result.get("video") or {}).get("time_scale")) or 1.0)
+    frame_s = video.fps_den / video.fps_num * scale
+    obs = [{"frame": f, "time_s": round(f * frame_s, 6), "u": float(c["u"]), "v": float(c["v"]),
+            "radius_px": None if c.get("radius_px") is None else float(c["radius_px"]),
+            "source": "detected", "clicked": True} for f, c in sorted(by_frame.items())]
+    release = min(by_frame) if release_frame is None else int(release_frame)
+    options = {k: v for k, v in dict(job.options or {}).items() if not k.startswith("_")}
+    try:
+        new = refit_shot({"observations": obs}, cal.data, options, release_frame=release,
+                         video_size=(video.width, video.height))
+        row_dict = shot_rows({"schema": RESULT_SCHEMA, "shots": [new]}, job_id=job.id,
+                             video_id=job.video_id, calibration_id=job.calibration_id)[0]
+    except PipelineError as exc:
+        raise Unprocessable(str(exc)) from exc
+    except ResultFormatError as exc:
+        raise Unprocessable(f"the clicks did not give a usable shot: {exc}") from exc
+    new["fitted_by_hand"] = {"clicks": len(obs), "release_frame": release}
+    with write_transaction(session):
+        taken = session.scalar(select(func.max(Shot.index)).where(Shot.job_id == job.id))
+        index = max(-1 if taken is None else int(taken), len(job.result.get("shots") or []) - 1) + 1
+        new["index"] = index
+        row_dict.update(index=index, version=1, parent_id=None)
+        row = Shot(**row_dict)
+        session.add(row)
+        session.flush()
+        storage.atomic_write_bytes(storage.refit_path(settings, row.id), json.dumps(new).encode("utf-8"),
+                                   fsync=True)
+    log.info("job %s: shot %d fitted by hand from %d clicks (release %d)", job.id, index, len(obs), release)
     return row
 
 

@@ -1,5 +1,5 @@
 // Small helpers shared by the pages: JSON fetches (with the optional bearer token), page data, toasts.
-import { jobUrl } from "./urls.js";
+import { jobStatusUrl } from "./urls.js";
 
 /** The bearer token, when the server was started with MONOSHOT_API_TOKEN (kept in localStorage). */
 export function token() {
@@ -71,12 +71,22 @@ export function fmt(value, digits = 2) {
 
 export const TERMINAL = new Set(["succeeded", "failed", "dead", "cancelled"]);
 
-/** Poll GET /api/jobs/{id} until a terminal state; onUpdate(job) after each poll. */
-export async function pollJob(jobId, onUpdate, intervalMs = 500) {
+/** What a succeeded job came to, in a few words: "2 shots" or "no shot found: <why>". */
+export function outcomeText(job) {
+  const o = job && job.outcome;
+  if (!o) return "done";
+  return o.n_shots ? `done: ${o.summary}` : o.summary;
+}
+
+/**
+ * Poll the job until a terminal state; onUpdate(job) after each poll. By default the page view of
+ * the job (GET /ui-api/jobs/{id}: the error names the clip, a finished job has its ``outcome``).
+ */
+export async function pollJob(jobId, onUpdate, intervalMs = 500, url = jobStatusUrl) {
   for (;;) {
     let job;
     try {
-      job = await getJSON(jobUrl(jobId));
+      job = await getJSON(url(jobId));
     } catch (err) {
       if (err.status === 404) throw err;
       await new Promise((r) => setTimeout(r, intervalMs * 4));

@@ -3,6 +3,8 @@ const enc = encodeURIComponent;
 
 // ------------------------------------------------------------------ REST API (/api)
 export const videosUrl = () => "/api/videos";
+/** The newest ``limit`` videos (the library looks for clips added meanwhile). */
+export const newestVideosUrl = (limit) => `/api/videos?limit=${limit}`;
 export const videoUrl = (videoId) => `/api/videos/${enc(videoId)}`;
 export const frameUrl = (videoId, n) => `/api/videos/${enc(videoId)}/frames/${n}.jpg`;
 export const calibrationsUrl = () => "/api/calibrations";
@@ -18,6 +20,9 @@ export const videoJobsUrl = (videoId, state, limit, offset) =>
 export const solveUrl = () => "/ui-api/calibrations/solve";
 export const gyroflowUrl = () => "/ui-api/lens/gyroflow";
 export const reviewDataUrl = (jobId) => `/ui-api/jobs/${enc(jobId)}/review`;
+/** The job in the coach's words: the clip's name in its error, its outcome (shots, or why none). */
+export const jobStatusUrl = (jobId) => `/ui-api/jobs/${enc(jobId)}`;
+export const manualShotUrl = (jobId) => `/ui-api/jobs/${enc(jobId)}/shots/manual`;
 export const refitUrl = (jobId, index) => `/ui-api/jobs/${enc(jobId)}/shots/${index}/refit`;
 export const tagsUrl = (videoId) => `/ui-api/videos/${enc(videoId)}/tags`;
 export const shotExcludedUrl = (shotId, excluded) => `/ui-api/shots/${enc(shotId)}/excluded?excluded=${excluded}`;

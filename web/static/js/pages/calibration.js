@@ -428,10 +428,33 @@ export function init() {
 
   // ---------------------------------------------------------------- start
 
+  /**
+   * A calibration saved on an image of another size with this clip's aspect ratio (clicked on a 4K
+   * still, filmed in 1080p): its pixels scaled to the clip as the engine scales them (OpenCV's pixel
+   * centres, u' = (u + 0.5) s - 0.5, worker/pipeline/camera/calibration_file.py), else as saved.
+   */
+  function toClip(calData) {
+    const size = calData.image_size;
+    const same = { points: calData.points || [], intrinsics: calData.intrinsics, note: "From the saved calibration." };
+    if (!size || (size[0] === W && size[1] === H)) return same;
+    if (Math.abs(W / H - size[0] / size[1]) > 2e-3 * (size[0] / size[1])) {
+      return { ...same, note: `Saved on a ${size[0]}x${size[1]} image; the clip is ${W}x${H} (another aspect ratio): click the points again on this clip.` };
+    }
+    const sx = W / size[0], sy = H / size[1];
+    const px = (q) => [(q[0] + 0.5) * sx - 0.5, (q[1] + 0.5) * sy - 0.5];
+    const intr = calData.intrinsics;
+    return {
+      points: same.points.map((q) => ({ ...q, image: px(q.image) })),
+      intrinsics: { ...intr, fx: intr.fx * sx, fy: intr.fy * sy, cx: (intr.cx + 0.5) * sx - 0.5, cy: (intr.cy + 0.5) * sy - 0.5, image_size: [W, H] },
+      note: `From the saved calibration, made on a ${size[0]}x${size[1]} image: points and lens scaled to this clip's ${W}x${H}.`,
+    };
+  }
+
   function restore() {
     const cal = data.calibration;
     if (cal) {
-      const pts = cal.data.points || [];
+      const scaled = toClip(cal.data);
+      const pts = scaled.points;
       setTemplate(bestTemplateFor(pts), false);
       for (const q of pts) {
         const p = state.points.find((x) => x.name === q.name && x.world.every((v, i) => Math.abs(v - q.world[i]) < 1e-6));
@@ -439,7 +462,7 @@ export function init() {
         else state.points.push({ name: q.name, world: q.world.slice(), image: q.image.slice(), custom: true, hint: "" });
       }
       state.armed = state.points.findIndex((p) => !p.image);
-      setIntrinsics(cal.data.intrinsics, "From the saved calibration.");
+      setIntrinsics(scaled.intrinsics, scaled.note);
       renderTable();
       scheduleSolve();
     } else {

@@ -1,14 +1,24 @@
 // Library page: multi-file upload with per-file progress (XMLHttpRequest), then analysis progress by
-// polling GET /api/jobs/{id}; start analysis with a chosen calibration; tag player and session; rename a
-// clip (PATCH /api/videos/{id}) or delete it after a confirmation (its queued/running jobs cancelled first).
-import { authHeaders, el, getJSON, loadImage, pageData, pollJob, sendJSON, toast, TERMINAL } from "../api.js";
-import { cancelJobUrl, jobPage, jobUrl, jobsUrl, newCalibrationPage, tagsUrl, videoJobsUrl, videoUrl, videosUrl } from "../urls.js";
+// polling GET /ui-api/jobs/{id} (a finished analysis says how many shots, or why none; an error names the
+// clip); start analysis with a chosen calibration; tag player and session; rename a clip (PATCH
+// /api/videos/{id}) or delete it after a confirmation (its queued/running jobs cancelled first). A clip
+// uploaded here, in another tab or through the API joins the table without a reload (GET /api/videos,
+// polled while the page is visible).
+import { authHeaders, el, getJSON, loadImage, outcomeText, pageData, pollJob, sendJSON, toast, TERMINAL } from "../api.js";
+import {
+  cancelJobUrl, frameUrl, jobPage, jobUrl, jobsUrl, newCalibrationPage, newestVideosUrl, tagsUrl, videoJobsUrl,
+  videoUrl, videosUrl,
+} from "../urls.js";
+
+/** How often the library looks for clips added elsewhere (ms), and how many of the newest it reads. */
+const NEW_CLIPS_POLL_MS = 3000;
+const NEW_CLIPS_PAGE = 50;
 
 function newId() {
   return (crypto.randomUUID ? crypto.randomUUID() : String(Date.now()) + Math.random()).replace(/-/g, "");
 }
 
-/** Render a job's state into a status container (progress bar, state + stage, review link, error). */
+/** Render a job's state into a status container (progress bar, state + stage or outcome, review link, error). */
 export function renderJob(container, job) {
   container.replaceChildren();
   container.dataset.jobId = job.id;
@@ -16,10 +26,12 @@ export function renderJob(container, job) {
   const bar = el("progress", { max: 1, value: job.state === "succeeded" ? 1 : job.progress || 0 });
   const stage = job.state === "running" && job.stage ? `: ${job.stage}` : "";
   const pct = job.state === "running" ? ` ${Math.round((job.progress || 0) * 100)}%` : "";
-  const state = el("span", { class: `state ${job.state}` }, `${job.state}${stage}${pct}`);
+  const noShot = job.state === "succeeded" && job.outcome && !job.outcome.n_shots;
+  const text = job.state === "succeeded" ? outcomeText(job) : `${job.state}${stage}${pct}`;
+  const state = el("span", { class: `state ${job.state}${noShot ? " no-shot" : ""}` }, text);
   container.append(bar, " ", state);
   if (job.state === "succeeded") {
-    container.append(" ", el("a", { href: jobPage(job.id), class: "review-link" }, "review"));
+    container.append(" ", el("a", { href: jobPage(job.id), class: "review-link" }, noShot ? "review: why, and fit by hand" : "review"));
   }
   if (job.error) container.append(el("div", { class: "error small" }, job.error));
 }
@@ -37,18 +49,29 @@ export function init() {
   const queue = [];
   let uploading = false;
 
-  async function startJob(videoId, calibrationId, container) {
+  /** The clip's name as the library shows it (its row, else the upload's file name). */
+  function clipName(videoId) {
+    const row = rowOf(videoId);
+    return row ? row.querySelector(".clip-name").textContent : "";
+  }
+
+  /** Start an analysis and follow it in every status container given (the clip's row and its upload). */
+  async function startJob(videoId, calibrationId, ...containers) {
     if (!calibrationId) { toast("Choose a calibration first (or create one on this clip)."); return null; }
-    container.replaceChildren(el("span", { class: "state" }, "submitting…"));
+    const boxes = containers.filter(Boolean);
+    const show = (j) => boxes.forEach((c) => renderJob(c, j));
+    boxes.forEach((c) => c.replaceChildren(el("span", { class: "state" }, "submitting…")));
     try {
       const job = await sendJSON("POST", jobsUrl(), { video_id: videoId, calibration_id: calibrationId, options: {} },
         { "Idempotency-Key": newId() });
-      renderJob(container, { progress: 0, ...job });
-      const final = await pollJob(job.id, (j) => renderJob(container, j));
-      if (final.state === "succeeded") toast("Analysis done.");
+      show({ progress: 0, ...job });
+      const final = await pollJob(job.id, show);
+      const name = clipName(videoId);
+      if (final.state === "succeeded") toast(`Analysis of “${name}” ${outcomeText(final)}.`);
+      else toast(`Analysis of “${name}” ${final.state}${final.error ? `: ${final.error}` : ""}`);
       return final;
     } catch (err) {
-      container.replaceChildren(el("span", { class: "state error" }, `could not start: ${err.message}`));
+      boxes.forEach((c) => c.replaceChildren(el("span", { class: "state error" }, `could not start: ${err.message}`)));
       return null;
     }
   }
@@ -105,9 +128,12 @@ export function init() {
     const calLink = el("a", { href: newCalibrationPage(video.id), class: "small" }, "new calibration on this clip");
     controls.append(label, sel, go, calLink);
     item.append(controls, status);
-    go.addEventListener("click", () => startJob(video.id, sel.value, status));
+    const row = addClipRow(video);
+    const rowStatus = () => rowOf(video.id)?.querySelector(".job-status");
+    go.addEventListener("click", () => startJob(video.id, sel.value, status, rowStatus()));
     item.dataset.videoId = video.id;
-    if (autoStart.checked && autoCal.value) await startJob(video.id, autoCal.value, status);
+    if (row && autoCal.value) row.querySelector(".cal-select").value = autoCal.value;
+    if (autoStart.checked && autoCal.value) await startJob(video.id, autoCal.value, status, rowStatus());
   }
 
   async function pump() {
@@ -144,16 +170,76 @@ export function init() {
     if (files.length) addFiles(files);
   });
 
-  // Existing clips: start analysis, follow running jobs, save tags.
-  for (const row of document.querySelectorAll("#clip-rows tr[data-video-id]")) {
+  const rowsBody = document.getElementById("clip-rows");
+  const rowTemplate = document.getElementById("clip-row");
+  const rowOf = (videoId) => [...rowsBody.querySelectorAll("tr[data-video-id]")].find((r) => r.dataset.videoId === videoId) || null;
+  /** Clips deleted on this page: a listing read before the delete finished must not bring them back. */
+  const gone = new Set();
+
+  // Each clip's row: start analysis, follow a running job, save tags, rename, delete, its thumbnail.
+  function wireRow(row) {
     const videoId = row.dataset.videoId;
     const status = row.querySelector(".job-status");
     row.querySelector("button.start").addEventListener("click", () => startJob(videoId, row.querySelector(".cal-select").value, status));
     if (status.dataset.jobId && !TERMINAL.has(status.dataset.state)) {
       pollJob(status.dataset.jobId, (j) => renderJob(status, j)).catch(() => {});
     }
+    wireTags(row.querySelector("form.tags"));
+    setupRename(row);
+    row.querySelector("button.delete-clip").addEventListener("click", () => {
+      deleteClip(row).catch((err) => toast(`Not deleted: ${err.message}`));
+    });
+    const img = row.querySelector("img.thumb[data-src]");
+    if (img) loadImage(img.dataset.src).then((loaded) => { img.src = loaded.src; }).catch(() => img.classList.add("missing"));
   }
-  for (const form of document.querySelectorAll("form.tags")) {
+
+  /** A row for a clip that is not in the table yet (uploaded here or elsewhere), at the top; null if present. */
+  function addClipRow(video) {
+    if (rowOf(video.id) || gone.has(video.id)) return null;
+    const row = rowTemplate.content.querySelector("tr").cloneNode(true);
+    const id = video.id;
+    row.dataset.videoId = id;
+    row.querySelector(".clip-name").textContent = video.original_name;
+    const nameInput = row.querySelector("form.rename-form input[name=name]");
+    nameInput.id = `name-${id}`;
+    nameInput.value = video.original_name;
+    row.querySelector("form.rename-form label").htmlFor = nameInput.id;
+    const created = (video.created_at || "").slice(0, 16).replace("T", " ");
+    row.querySelector(".clip-meta").textContent =
+      `${video.width}x${video.height}, ${Number(video.fps).toFixed(2)} fps, ${Number(video.duration_s).toFixed(1)} s · ${created} UTC`;
+    const tags = row.querySelector("form.tags");
+    tags.dataset.videoId = id;
+    tags.querySelector("input[name=player]").value = video.player || "";
+    tags.querySelector("input[name=session_date]").value = video.session_date || "";
+    const sel = row.querySelector("select.cal-select");
+    sel.id = `cal-${id}`;
+    const calLabel = row.querySelector("label.cal-label");
+    calLabel.htmlFor = sel.id;
+    calLabel.textContent = `Calibration for ${video.original_name}`;
+    const made = (data.calibrations || []).find((c) => c.video_id === id);
+    if (made) sel.value = made.id;
+    row.querySelector("a.new-cal").href = newCalibrationPage(id);
+    row.querySelector("img.thumb").dataset.src = frameUrl(id, 0);
+    row.classList.add("new-clip");
+    rowsBody.prepend(row);
+    document.getElementById("no-clips")?.remove();
+    wireRow(row);
+    return row;
+  }
+
+  /** Clips added since the page was rendered (another tab, another coach, the API) join the table. */
+  async function watchNewClips() {
+    for (;;) {
+      await new Promise((r) => setTimeout(r, NEW_CLIPS_POLL_MS));
+      if (document.visibilityState !== "visible") continue;
+      try {
+        const page = await getJSON(newestVideosUrl(NEW_CLIPS_PAGE));
+        for (const video of [...page].reverse()) addClipRow(video); // newest ends on top
+      } catch { /* offline for a moment: try again at the next tick */ }
+    }
+  }
+
+  function wireTags(form) {
     form.addEventListener("submit", async (ev) => {
       ev.preventDefault();
       const fd = new FormData(form);
@@ -164,6 +250,7 @@ export function init() {
       } catch (err) { toast(`Tags not saved: ${err.message}`); }
     });
   }
+
   /** One operation (rename or delete) per clip at a time: its buttons are disabled while one runs, so a
    *  double click neither sends a request twice nor opens the delete dialog over itself. */
   function setBusy(row, busy) {
@@ -285,6 +372,7 @@ export function init() {
         await stopJobs(active);
       }
       await sendJSON("DELETE", videoUrl(videoId));
+      gone.add(videoId);
       row.remove();
       if (!document.querySelector("#clip-rows tr[data-video-id]")) {
         document.getElementById("clips").before(el("p", { id: "no-clips", class: "muted" }, "No clips yet. Add one above."));
@@ -296,16 +384,6 @@ export function init() {
     }
   }
 
-  for (const row of document.querySelectorAll("#clip-rows tr[data-video-id]")) {
-    setupRename(row);
-    row.querySelector("button.delete-clip").addEventListener("click", () => {
-      deleteClip(row).catch((err) => toast(`Not deleted: ${err.message}`));
-    });
-  }
-
-  // Thumbnails (first frame) through loadImage so they also load when a token is required.
-  for (const img of document.querySelectorAll("img.thumb[data-src]")) {
-    loadImage(img.dataset.src).then((loaded) => { img.src = loaded.src; }).catch(() => img.classList.add("missing"));
-  }
-  void data;
+  for (const row of rowsBody.querySelectorAll("tr[data-video-id]")) wireRow(row);
+  watchNewClips();
 }

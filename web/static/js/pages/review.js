@@ -1,11 +1,22 @@
-// Shot review: server frames (frame-accurate), keyboard stepping, play at real speed or 1/4, the
-// tracked observations and the fitted trajectory drawn over the frame, the shot's numbers with
-// uncertainties, side and top views, and the coach's corrections (release frame, excluded detections)
-// that re-fit the shot into a new version.
+// Shot review: server frames (frame-accurate), keyboard stepping, play at real speed or 1/4, a 2x/4x
+// zoom that follows the ball with the overlays switchable off (to judge the release frame), the tracked
+// observations and the fitted trajectory drawn over the frame, the shot's numbers with uncertainties,
+// side and top views, and the coach's corrections (release frame, excluded detections) that re-fit the
+// shot into a new version. A clip without a shot says why (stage, frames, the engine's numbers, what
+// to do: GET /ui-api/jobs/{id}) and lets the coach fit one by hand from the ball clicked in 5 or more
+// frames (POST /ui-api/jobs/{id}/shots/manual).
 import { el, fmt, getJSON, loadImage, pageData, pollJob, releaseImage, sendJSON, toast } from "../api.js";
-import { circlePath, crosshairPath, cssScale, drawFrame, drawPolyline, drawX } from "../canvas.js";
+import { circlePath, crosshairPath, cssScale, drawFrame, drawPolyline, drawX, imagePoint } from "../canvas.js";
 import { dots, extent, frame, polyline, svgEl } from "../plot.js";
-import { frameUrl, jobUrl, refitUrl, reviewDataUrl, shotExcludedUrl } from "../urls.js";
+import {
+  calibrationPage, frameUrl, jobStatusUrl, manualShotUrl, refitUrl, reviewDataUrl, shotExcludedUrl,
+} from "../urls.js";
+
+/** Zoom factors the control offers, and the fewest clicked frames a fit by hand needs (app: MIN_CLICKS). */
+const ZOOMS = [1, 2, 4];
+const MIN_CLICKS = 5;
+/** A drag shorter than this (image px) is a click: the ball's centre without its radius. */
+const MIN_DRAG_PX = 1.5;
 
 /** Wire up the page (called once by the page's module entry). */
 export function init() {
@@ -20,10 +31,15 @@ export function init() {
   const playBtn = document.getElementById("play");
   const rateSel = document.getElementById("rate");
 
+  const zoomSel = document.getElementById("zoom");
+  const overlaysBox = document.getElementById("overlays");
+
   const S = {
     data: null, video: boot.video, n: 0, cache: new Map(), shown: null,
     shot: 0, version: 0, pendingRelease: null, pendingExcluded: new Set(),
     playing: false, playStart: 0, playFrom: 0, lastNumbers: null,
+    job: null, zoom: 1, overlays: true, zoomCentre: null,
+    clicks: new Map(), marking: false, manualRelease: null, drag: null,
   };
   const W = S.video ? S.video.width : 640;
   const H = S.video ? S.video.height : 360;
@@ -75,9 +91,86 @@ export function init() {
   }
 
 
+  // ---------------------------------------------------------------- view: zoom and overlays
+
+  /** Where the zoom looks: a point the coach clicked, else the ball in this frame (clicked or tracked),
+   *  else the release, else the clicks' latest, else the middle of the frame. Image pixels. */
+  function focus() {
+    if (S.zoomCentre) return S.zoomCentre;
+    const click = S.clicks.get(S.n);
+    if (click) return [click.u, click.v];
+    const v = current();
+    const obs = v && v.observations.find((o) => o.frame === S.n);
+    if (obs) return [obs.u, obs.v];
+    const m = v && v.release_marker;
+    if (m && (m.observed_uv || m.fitted_uv)) return m.observed_uv || m.fitted_uv;
+    if (S.clicks.size) {
+      const near = [...S.clicks.values()].sort((a, b) => Math.abs(a.frame - S.n) - Math.abs(b.frame - S.n))[0];
+      return [near.u, near.v];
+    }
+    return [(W - 1) / 2, (H - 1) / 2];
+  }
+
+  /** The image pixel at the canvas's top-left corner and the zoom: the view is W/zoom x H/zoom image px. */
+  function view() {
+    const z = S.zoom;
+    if (z === 1) return { x0: 0, y0: 0, z };
+    const [u, v] = focus();
+    const w = W / z, h = H / z;
+    return { x0: Math.max(0, Math.min(W - w, u + 0.5 - w / 2)), y0: Math.max(0, Math.min(H - h, v + 0.5 - h / 2)), z };
+  }
+
+  /** Pointer position in image pixels (OpenCV convention), through the zoom. */
+  function toImage(ev) {
+    const [cu, cv] = imagePoint(canvas, W, H, ev); // canvas pixels, pixel centres at integers
+    const { x0, y0, z } = view();
+    return [x0 + (cu + 0.5) / z - 0.5, y0 + (cv + 0.5) / z - 0.5];
+  }
+
+  function setZoom(z) {
+    S.zoom = ZOOMS.includes(z) ? z : 1;
+    S.zoomCentre = null;
+    zoomSel.value = String(S.zoom);
+    canvas.classList.toggle("zoomed", S.zoom > 1);
+    draw();
+  }
+  function setOverlays(on) {
+    S.overlays = on;
+    overlaysBox.checked = on;
+    draw();
+  }
+  zoomSel.addEventListener("change", () => setZoom(Number(zoomSel.value)));
+  overlaysBox.addEventListener("change", () => setOverlays(overlaysBox.checked));
+
+  // ---------------------------------------------------------------- drawing
+
   function draw() {
     const entry = S.shown !== null ? S.cache.get(S.shown) : null;
+    const vw = view();
+    const z = vw.z;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = "#000";
+    ctx.fillRect(0, 0, W, H);
+    // Zoomed, each image pixel is a block (no smoothing): the release is judged on the pixels themselves.
+    ctx.imageSmoothingEnabled = z === 1;
+    ctx.setTransform(z, 0, 0, z, -vw.x0 * z, -vw.y0 * z);
     drawFrame(ctx, entry && entry.ready ? entry.img : null, W, H);
+    canvas.dataset.view = `${vw.x0},${vw.y0},${z}`;
+    canvas.dataset.zoom = String(z);
+    canvas.dataset.overlays = S.overlays ? "on" : "off";
+    canvas.dataset.shownFrame = String(entry && entry.ready ? S.shown : -1);
+    if (S.overlays) drawOverlays((px) => lw(px) / z);
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    if (S.overlays && S.manualRelease !== null && S.manualRelease === S.n) {
+      ctx.fillStyle = "#ffd600";
+      ctx.font = `bold ${lw(14)}px sans-serif`;
+      ctx.fillText(`release for the fit by hand (frame ${S.n})`, lw(8), lw(20));
+    }
+  }
+
+  /** Everything drawn over the frame; ``L`` turns CSS pixels into image pixels at this zoom. */
+  function drawOverlays(L) {
+    drawClicks(L);
     const v = current();
     if (!v) return;
     const excluded = S.pendingExcluded;
@@ -85,39 +178,39 @@ export function init() {
     // filled cyan, predicted dashed orange, excluded red cross
     for (const o of v.observations) {
       if (excluded.has(o.frame)) {
-        ctx.strokeStyle = "#d50000"; ctx.lineWidth = lw(2); ctx.setLineDash([]);
-        drawX(ctx, o.u, o.v, lw(4));
+        ctx.strokeStyle = "#d50000"; ctx.lineWidth = L(2); ctx.setLineDash([]);
+        drawX(ctx, o.u, o.v, L(4));
       } else if (o.source === "predicted") {
-        ctx.strokeStyle = "#ff9100"; ctx.lineWidth = lw(1.5); ctx.setLineDash([lw(3), lw(2)]);
-        ctx.beginPath(); circlePath(ctx, o.u, o.v, lw(3.5)); ctx.stroke(); ctx.setLineDash([]);
+        ctx.strokeStyle = "#ff9100"; ctx.lineWidth = L(1.5); ctx.setLineDash([L(3), L(2)]);
+        ctx.beginPath(); circlePath(ctx, o.u, o.v, L(3.5)); ctx.stroke(); ctx.setLineDash([]);
       } else {
-        ctx.fillStyle = o.joined ? "#00b8d4" : "#00c853";
-        ctx.beginPath(); circlePath(ctx, o.u, o.v, lw(2.5)); ctx.fill();
+        ctx.fillStyle = o.clicked ? "#2979ff" : o.joined ? "#00b8d4" : "#00c853";
+        ctx.beginPath(); circlePath(ctx, o.u, o.v, L(2.5)); ctx.fill();
       }
     }
     // fitted trajectory, projected server-side with the calibration
     const traj = v.trajectory_uv.filter((p) => p.uv);
     ctx.strokeStyle = "#e040fb";
-    ctx.lineWidth = lw(1.5);
+    ctx.lineWidth = L(1.5);
     drawPolyline(ctx, traj.map((p) => p.uv));
     // the ball in this frame, with its measured radius
     const here = v.observations.find((o) => o.frame === S.n);
     if (here) {
       ctx.strokeStyle = here.source === "predicted" ? "#ff9100" : "#00c853";
-      ctx.lineWidth = lw(1.5);
-      ctx.setLineDash(here.source === "predicted" ? [lw(4), lw(3)] : []);
-      ctx.beginPath(); circlePath(ctx, here.u, here.v, here.radius_px || lw(8)); ctx.stroke();
+      ctx.lineWidth = L(1.5);
+      ctx.setLineDash(here.source === "predicted" ? [L(4), L(3)] : []);
+      ctx.beginPath(); circlePath(ctx, here.u, here.v, here.radius_px || L(8)); ctx.stroke();
       ctx.setLineDash([]);
     }
     // the shooting wrist in this frame, when pose ran
     const wrist = (v.wrist || []).find((w) => w.frame === S.n);
     if (wrist) {
       ctx.strokeStyle = "#00e5ff";
-      ctx.lineWidth = lw(2);
-      ctx.beginPath(); ctx.rect(wrist.u + 0.5 - lw(5), wrist.v + 0.5 - lw(5), lw(10), lw(10)); ctx.stroke();
+      ctx.lineWidth = L(2);
+      ctx.beginPath(); ctx.rect(wrist.u + 0.5 - L(5), wrist.v + 0.5 - L(5), L(10), L(10)); ctx.stroke();
       ctx.fillStyle = "#00e5ff";
-      ctx.font = `${lw(12)}px sans-serif`;
-      ctx.fillText("wrist", wrist.u + lw(8), wrist.v + lw(14));
+      ctx.font = `${L(12)}px sans-serif`;
+      ctx.fillText("wrist", wrist.u + L(8), wrist.v + L(14));
     }
     // release: ball centre and radius on the release frame (pending choice when the coach moved it)
     const relFrame = S.pendingRelease ?? v.numbers.release_frame;
@@ -129,17 +222,34 @@ export function init() {
       if (uv) {
         const onFrame = S.n === relFrame;
         ctx.strokeStyle = "#ffd600";
-        ctx.lineWidth = lw(onFrame ? 3 : 1.5);
-        ctx.beginPath(); circlePath(ctx, uv[0], uv[1], onFrame ? r : lw(6)); ctx.stroke();
+        ctx.lineWidth = L(onFrame ? 3 : 1.5);
+        ctx.beginPath(); circlePath(ctx, uv[0], uv[1], onFrame ? r : L(6)); ctx.stroke();
         if (onFrame) {
           ctx.beginPath();
-          crosshairPath(ctx, uv[0], uv[1], lw(6));
+          crosshairPath(ctx, uv[0], uv[1], L(6));
           ctx.stroke();
           ctx.fillStyle = "#ffd600";
-          ctx.font = `bold ${lw(14)}px sans-serif`;
-          ctx.fillText(`release (frame ${relFrame}, r ${fmt(r, 1)} px)`, uv[0] + r + lw(6), uv[1]);
+          ctx.font = `bold ${L(14)}px sans-serif`;
+          ctx.fillText(`release (frame ${relFrame}, r ${fmt(r, 1)} px)`, uv[0] + r + L(6), uv[1]);
         }
       }
+    }
+  }
+
+  /** The coach's clicks for a fit by hand: blue dots, the one on this frame ringed (with its radius). */
+  function drawClicks(L) {
+    const drag = S.drag && S.drag.frame === S.n ? S.drag : null;
+    for (const c of S.clicks.values()) {
+      if (drag && c.frame === drag.frame) continue;
+      ctx.fillStyle = "#2979ff";
+      ctx.beginPath(); circlePath(ctx, c.u, c.v, L(c.frame === S.n ? 2 : 2.5)); ctx.fill();
+    }
+    const c = drag || S.clicks.get(S.n);
+    if (c) {
+      ctx.strokeStyle = "#2979ff";
+      ctx.lineWidth = L(1.5);
+      ctx.beginPath(); circlePath(ctx, c.u, c.v, c.radius_px || L(7)); ctx.stroke();
+      ctx.beginPath(); crosshairPath(ctx, c.u, c.v, L(4)); ctx.stroke();
     }
   }
 
@@ -185,7 +295,9 @@ export function init() {
     S.lastNumbers = now;
     const note = document.getElementById("version-note");
     const c = v.correction;
-    note.textContent = v.version === 1 ? "Version 1: as analysed." :
+    const clicked = v.observations.filter((o) => o.clicked).length;
+    note.textContent = v.version === 1 && clicked ? `Version 1: fitted by hand from ${clicked} clicked ball centres${c && c.release_frame !== null && c.release_frame !== undefined ? `, release frame ${c.release_frame}` : ""}.` :
+      v.version === 1 ? "Version 1: as analysed." :
       `Version ${v.version}: re-fit by the coach${c && c.release_frame !== null && c.release_frame !== undefined ? `, release frame ${c.release_frame}` : ""}${c && c.excluded_frames && c.excluded_frames.length ? `, excluded ${c.excluded_frames.join(", ")}` : ""}. Earlier versions are kept.`;
     const ul = document.getElementById("warnings");
     ul.replaceChildren(...[...(S.data.warnings || []), ...(v.warnings || [])].map((w) => el("li", {}, w)));
@@ -299,7 +411,7 @@ export function init() {
   // ---------------------------------------------------------------- corrections
 
   function setRelease() {
-    if (!current()) return;
+    if (S.marking || !current()) { setManualRelease(); return; }
     S.pendingRelease = S.n;
     renderPending(); draw();
     toast(`Release set to frame ${S.n}: press Re-fit.`);
@@ -314,8 +426,8 @@ export function init() {
 
   async function refit() {
     const v = current();
-    if (!v) return;
     const out = document.getElementById("refit-status");
+    if (!v) { out.textContent = "No shot to re-fit: fit one by hand below."; return; }
     const btn = document.getElementById("refit");
     btn.disabled = true;
     out.textContent = "re-fitting…";
@@ -339,6 +451,192 @@ export function init() {
   document.getElementById("toggle-exclude").addEventListener("click", toggleExclude);
   document.getElementById("refit").addEventListener("click", refit);
   document.getElementById("goto-release").addEventListener("click", goToRelease);
+
+  // ---------------------------------------------------------------- fit by hand
+
+  const manualPanel = document.getElementById("manual-panel");
+  const markBtn = document.getElementById("mark-toggle");
+  const markStep = document.getElementById("mark-step");
+  const manualFitBtn = document.getElementById("manual-fit");
+  const manualStatus = document.getElementById("manual-status");
+
+  function setMarking(on) {
+    S.marking = on;
+    markBtn.setAttribute("aria-pressed", on ? "true" : "false");
+    markBtn.textContent = on ? "Stop marking (M)" : "Mark the ball (M)";
+    canvas.classList.toggle("marking", on);
+    canvas.dataset.marking = on ? "1" : "0";
+    if (on) manualPanel.open = true;
+  }
+  markBtn.addEventListener("click", () => { setMarking(!S.marking); canvas.focus(); });
+
+  function setManualRelease() {
+    S.manualRelease = S.n;
+    renderClicks(); draw();
+    toast(`Release for the fit by hand: frame ${S.n}.`);
+  }
+
+  function renderClicks() {
+    const tbody = document.querySelector("#clicks tbody");
+    const list = [...S.clicks.values()].sort((a, b) => a.frame - b.frame);
+    tbody.replaceChildren(...list.map((c) => {
+      const tr = el("tr", { "data-frame": c.frame });
+      const go = el("button", { type: "button", class: "linklike frame-link", "aria-label": `Go to frame ${c.frame}` }, String(c.frame));
+      go.addEventListener("click", () => goTo(c.frame));
+      const remove = el("button", { type: "button", class: "remove", "aria-label": `Remove the click on frame ${c.frame}` }, "×");
+      remove.addEventListener("click", () => { S.clicks.delete(c.frame); renderClicks(); draw(); });
+      const tdGo = el("td"); tdGo.append(go);
+      const tdRm = el("td"); tdRm.append(remove);
+      tr.append(tdGo, el("td", {}, `${fmt(c.u, 1)}, ${fmt(c.v, 1)}`), el("td", {}, c.radius_px ? `${fmt(c.radius_px, 1)} px` : "–"), tdRm);
+      return tr;
+    }));
+    const n = list.length;
+    const first = n ? list[0].frame : null;
+    document.getElementById("manual-release").textContent = S.manualRelease !== null ? `frame ${S.manualRelease}`
+      : first !== null ? `frame ${first} (the first click)` : "the first click";
+    manualFitBtn.disabled = n < MIN_CLICKS;
+    manualFitBtn.textContent = n < MIN_CLICKS ? `Fit the shot (click ${MIN_CLICKS - n} more frame${MIN_CLICKS - n === 1 ? "" : "s"})`
+      : `Fit the shot from ${n} clicks`;
+    canvas.dataset.clicks = String(n);
+  }
+
+  function finishClick(ev) {
+    const d = S.drag;
+    S.drag = null;
+    if (!d) return;
+    const [u, v] = toImage(ev);
+    const r = Math.hypot(u - d.u, v - d.v);
+    S.clicks.set(d.frame, { frame: d.frame, u: d.u, v: d.v, radius_px: r >= MIN_DRAG_PX ? r : null });
+    renderClicks();
+    const step = Number(markStep.value) || 1;
+    if (d.frame + step <= LAST) goTo(d.frame + step); else draw();
+  }
+
+  canvas.addEventListener("pointerdown", (ev) => {
+    if (ev.button !== 0) return;
+    if (S.marking) {
+      ev.preventDefault();
+      const [u, v] = toImage(ev);
+      S.drag = { frame: S.n, u, v, radius_px: null };
+      canvas.setPointerCapture?.(ev.pointerId);
+      draw();
+    } else if (S.zoom > 1) {
+      S.zoomCentre = toImage(ev); // look elsewhere at this zoom
+      draw();
+    }
+  });
+  canvas.addEventListener("pointermove", (ev) => {
+    if (!S.drag) return;
+    const [u, v] = toImage(ev);
+    const r = Math.hypot(u - S.drag.u, v - S.drag.v);
+    S.drag.radius_px = r >= MIN_DRAG_PX ? r : null;
+    draw();
+  });
+  canvas.addEventListener("pointerup", finishClick);
+  canvas.addEventListener("pointercancel", () => { S.drag = null; draw(); });
+
+  document.getElementById("manual-clear").addEventListener("click", () => {
+    S.clicks.clear(); S.manualRelease = null; renderClicks(); draw();
+  });
+
+  async function fitByHand() {
+    const clicks = [...S.clicks.values()].sort((a, b) => a.frame - b.frame);
+    if (clicks.length < MIN_CLICKS) return;
+    manualFitBtn.disabled = true;
+    manualStatus.textContent = "fitting…";
+    try {
+      const res = await sendJSON("POST", manualShotUrl(jobId), { clicks, release_frame: S.manualRelease });
+      await load();
+      const shotIdx = S.data.shots.findIndex((q) => q.index === res.index);
+      S.clicks.clear(); S.manualRelease = null; setMarking(false); renderClicks();
+      showShots(shotIdx);
+      manualStatus.textContent = `Shot ${res.index + 1} fitted by hand: ${fmt(res.speed_mps, 2)} m/s, ${fmt(res.elevation_deg, 1)} deg (release frame ${res.release_frame}).`;
+      toast("Shot fitted by hand.");
+    } catch (err) {
+      manualStatus.textContent = `Not fitted: ${err.message}`;
+    } finally {
+      renderClicks();
+    }
+  }
+  manualFitBtn.addEventListener("click", fitByHand);
+
+  // ---------------------------------------------------------------- no shot: why, and what to do
+
+  const ACTIONS = {
+    click: { label: "Click the ball", run: (r) => { if (r.frames) goTo(r.frames[0]); setMarking(true); canvas.focus(); } },
+    release: { label: "Set the release frame", run: (r) => {
+      if (r.frames) goTo(r.frames[0]);
+      setMarking(true); canvas.focus();
+      toast("Step to the first frame where the ball has left the hand and press R, then click the ball.");
+    } },
+  };
+
+  function showNoShot(outcome) {
+    const box = document.getElementById("no-shot");
+    box.hidden = false;
+    const o = outcome || { facts: {}, reasons: [] };
+    const f = o.facts || {};
+    const name = S.video ? `“${S.video.original_name}”` : "this clip";
+    document.getElementById("no-shot-summary").textContent =
+      `The analysis of ${name} found no shot. Below: at which stage and why, with the engine's numbers, and what you can do.`;
+    // the facts behind it, as numbers
+    const rows = [
+      ["frames", "Frames analysed", f.frames === null || f.frames === undefined ? "–" : `${f.frames} (${fmt(f.duration_s, 2)} s)`],
+      ["flights", "Candidate flights judged", String(f.flights ?? 0)],
+      ["calibration", "Calibration RMS", f.calibration_rms_px === null || f.calibration_rms_px === undefined ? "–" : `${fmt(f.calibration_rms_px, 2)} px`],
+      ["warnings", "Engine warnings", String(f.warnings ?? 0)],
+    ];
+    document.querySelector("#numbers tbody").replaceChildren(...rows.map(([key, label, text]) => {
+      const tr = el("tr");
+      tr.append(el("th", { scope: "row" }, label), el("td", { id: `num-${key}` }, text));
+      return tr;
+    }));
+    const tbody = document.querySelector("#no-shot-reasons tbody");
+    const reasons = o.reasons || [];
+    tbody.replaceChildren(...reasons.map((r) => {
+      const tr = el("tr", { class: `reason ${r.stage.replace(/\s+/g, "-")}` });
+      const framesTd = el("td");
+      if (r.frames) {
+        const go = el("button", { type: "button", class: "linklike", "aria-label": `Go to frame ${r.frames[0]}` },
+          r.frames[0] === r.frames[1] ? String(r.frames[0]) : `${r.frames[0]}-${r.frames[1]}`);
+        go.addEventListener("click", () => goTo(r.frames[0]));
+        framesTd.append(go);
+      } else framesTd.textContent = "–";
+      const what = el("td");
+      what.append(el("p", { class: "reason-text" }, r.text));
+      const acts = el("div", { class: "row gap" });
+      for (const a of r.actions || []) {
+        if (a === "recalibrate") {
+          acts.append(el("a", { class: "button small-button", href: calibrationPage(boot.calibration_id, S.video && S.video.id) }, "Re-calibrate"));
+        } else if (ACTIONS[a]) {
+          const b = el("button", { type: "button", class: "small-button", "data-action": a }, ACTIONS[a].label);
+          b.addEventListener("click", () => ACTIONS[a].run(r));
+          acts.append(b);
+        }
+      }
+      what.append(acts);
+      tr.append(el("th", { scope: "row" }, r.stage), framesTd, what);
+      return tr;
+    }));
+    if (!reasons.length) {
+      const tr = el("tr");
+      tr.append(el("td", { colspan: 3 }, "The engine gave no reason. Click the ball in 5 or more frames to fit the shot by hand."));
+      tbody.append(tr);
+    }
+    for (const id of ["fix-panel", "shot-pickers", "shot-excluded-row"]) document.getElementById(id).hidden = true;
+    document.getElementById("version-note").textContent = "";
+    manualPanel.open = true;
+  }
+
+  /** Shots to review: the numbers, the corrections, the plots; ``want`` the shot to show. */
+  function showShots(want) {
+    document.getElementById("no-shot").hidden = true;
+    for (const id of ["fix-panel", "shot-pickers", "shot-excluded-row"]) document.getElementById(id).hidden = false;
+    canvas.dataset.shots = String(S.data.shots.length);
+    selectShot(Math.max(0, want));
+    shotSelect.value = String(Math.max(0, want));
+    goToRelease();
+  }
 
   // ---------------------------------------------------------------- playback and keys
 
@@ -368,6 +666,7 @@ export function init() {
   document.addEventListener("keydown", (ev) => {
     const t = ev.target;
     if (t && (t.tagName === "INPUT" && t.type !== "range" || t.tagName === "SELECT" || t.tagName === "TEXTAREA")) return;
+    if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
     const step = ev.shiftKey ? 10 : 1;
     switch (ev.key) {
       case "ArrowRight": ev.preventDefault(); stop(); goTo(S.n + step); break;
@@ -377,6 +676,12 @@ export function init() {
       case " ": if (t && t.tagName === "BUTTON") return; ev.preventDefault(); S.playing ? stop() : play(); break;
       case "r": case "R": setRelease(); break;
       case "x": case "X": toggleExclude(); break;
+      case "z": case "Z": setZoom(ZOOMS[(ZOOMS.indexOf(S.zoom) + 1) % ZOOMS.length]); break;
+      case "o": case "O": setOverlays(!S.overlays); break;
+      case "m": case "M": setMarking(!S.marking); break;
+      case "Delete": case "Backspace":
+        if (S.marking && S.clicks.has(S.n)) { ev.preventDefault(); S.clicks.delete(S.n); renderClicks(); draw(); }
+        break;
       default:
     }
   });
@@ -392,7 +697,7 @@ export function init() {
 
   async function start() {
     const prog = document.getElementById("job-progress");
-    let job = await getJSON(jobUrl(jobId));
+    let job = await getJSON(jobStatusUrl(jobId));
     if (job.state !== "succeeded") {
       prog.hidden = false;
       job = await pollJob(jobId, (j) => {
@@ -404,16 +709,20 @@ export function init() {
       if (job.state !== "succeeded") {
         const e = document.getElementById("job-error");
         e.hidden = false;
-        e.textContent = `The analysis ${job.state}: ${job.error || "no result"}`;
+        e.textContent = `The analysis of ${S.video ? `“${S.video.original_name}”` : "this clip"} ${job.state}: ${job.error || "no result"}`;
+        document.getElementById("fix-panel").hidden = true;
+        manualPanel.hidden = true;
         goTo(0);
         canvas.dataset.ready = "1";
         return;
       }
     }
+    S.job = job;
     await load();
+    renderClicks();
     canvas.dataset.shots = String(S.data.shots.length);
     if (!S.data.shots.length) {
-      document.querySelector("#numbers tbody").replaceChildren(el("tr", {}, el("td", {}, "No shot was found in this clip.")));
+      showNoShot(job.outcome);
       document.getElementById("warnings").replaceChildren(...(S.data.warnings || []).map((w) => el("li", {}, w)));
       goTo(0);
       canvas.dataset.ready = "1";
@@ -421,9 +730,7 @@ export function init() {
     }
     const m = /^#shot-(\d+)$/.exec(window.location.hash);
     const want = m ? S.data.shots.findIndex((s) => s.index === Number(m[1])) : 0;
-    selectShot(Math.max(0, want));
-    shotSelect.value = String(Math.max(0, want));
-    goToRelease();
+    showShots(want);
     canvas.dataset.ready = "1";
   }
   start().catch((err) => toast(`Could not load the review: ${err.message}`));
