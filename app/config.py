@@ -39,6 +39,16 @@ class Settings(BaseSettings):
         models_dir: the folder of model files API clients may name in job options (``ball_model``,
             ``pose_model``, ``release_model``); default ``{data_dir}/models``. The project's shipped
             ``worker/models`` folder is always allowed too (``model_dirs``).
+        db_pool_size, db_max_overflow: the API's database connections (SQLAlchemy QueuePool); the
+            API runs at most ``db_pool_size + db_max_overflow`` database units of work at once, so a
+            request never waits in the pool while holding a thread (docs/reliability.md, L1).
+        db_pool_timeout_s: how long a unit of work may wait for a connection before 503.
+        readyz_timeout_s: ``/api/readyz`` answers 503 when its checks take longer than this.
+        allowed_hosts: comma-separated host names (no port) accepted in the ``Host`` header besides
+            ``localhost``, ``127.0.0.1``, ``[::1]``, the bind ``host`` and the address a request
+            arrived on (docs/deploy.md); ``*`` accepts any (behind a proxy that checks it).
+        allowed_origins: comma-separated origins (``https://coach.example``) whose pages may send
+            POST/PUT/PATCH/DELETE besides the service's own origin.
     """
 
     model_config = SettingsConfigDict(env_prefix="MONOSHOT_", extra="ignore")
@@ -64,6 +74,12 @@ class Settings(BaseSettings):
     max_duration_s: float = Field(default=1800.0, gt=0)
     max_fps: float = Field(default=1000.0, gt=0)
     models_dir: Path | None = None
+    db_pool_size: int = Field(default=5, ge=1)
+    db_max_overflow: int = Field(default=10, ge=0)
+    db_pool_timeout_s: float = Field(default=10.0, gt=0)
+    readyz_timeout_s: float = Field(default=2.0, gt=0)
+    allowed_hosts: str = ""
+    allowed_origins: str = ""
 
     @field_validator("api_token")
     @classmethod
@@ -109,6 +125,23 @@ class Settings(BaseSettings):
     @property
     def is_sqlite(self) -> bool:
         return self.database_url.startswith("sqlite")
+
+    @property
+    def db_max_connections(self) -> int:
+        """The API's database connections at most (pool size plus overflow)."""
+        return self.db_pool_size + self.db_max_overflow
+
+    @property
+    def host_allowlist(self) -> frozenset[str]:
+        """Host names (lower case, IPv6 without brackets, no port) a request's ``Host`` may name; ``*`` = any."""
+        names = {"localhost", "127.0.0.1", "::1", self.host}
+        names.update(h for h in self.allowed_hosts.split(","))
+        return frozenset(n.strip().lower().strip("[]").rstrip(".") for n in names if n.strip())
+
+    @property
+    def origin_allowlist(self) -> frozenset[str]:
+        """Origins (``scheme://host[:port]``, lower case) allowed to send state-changing requests."""
+        return frozenset(o.strip().lower().rstrip("/") for o in self.allowed_origins.split(",") if o.strip())
 
 
 @lru_cache(maxsize=1)

@@ -64,10 +64,15 @@ def make_engine(settings: Settings, **kwargs: Any) -> Engine:
         An Engine; for SQLite with WAL, busy timeout and foreign keys set on every connection.
     """
     url = make_url(settings.database_url)
+    if "poolclass" not in kwargs and not _is_memory_sqlite(url.get_backend_name(), url.database or ""):
+        # A bounded pool with a short wait: the API never runs more database units of work than it
+        # has connections (app.api.deps.Db), so a wait here means overload, answered 503.
+        kwargs.setdefault("pool_size", settings.db_pool_size)
+        kwargs.setdefault("max_overflow", settings.db_max_overflow)
+        kwargs.setdefault("pool_timeout", settings.db_pool_timeout_s)
     if url.get_backend_name() == "sqlite":
         database = url.database or ""
         if database and database != ":memory:" and not database.startswith("file:"):
-
             Path(database).parent.mkdir(parents=True, exist_ok=True)
         # check_same_thread off: FastAPI runs sync routes in a thread pool; each connection is still
         # used by one thread at a time through the pool. The sqlite3 timeout is in seconds and
@@ -80,6 +85,11 @@ def make_engine(settings: Settings, **kwargs: Any) -> Engine:
         kwargs.setdefault("pool_pre_ping", True)
         engine = create_engine(url, **kwargs)
     return engine
+
+def _is_memory_sqlite(backend: str, database: str) -> bool:
+    # In-memory SQLite uses SQLAlchemy's singleton/static pools, which take no pool size.
+    return backend == "sqlite" and (not database or database == ":memory:" or "mode=memory" in database)
+
 
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:
     """Session factory; objects stay readable after commit (routes serialise them after the commit)."""
@@ -119,6 +129,21 @@ def write_transaction(session: Session) -> Iterator[Session]:
 
 
 @contextmanager
+def read_transaction(session: Session) -> Iterator[Session]:
+    """Reads that end their transaction (and give the connection back to the pool) on exit.
+
+    A session's first read begins a transaction that holds its connection until commit, rollback or
+    close; a service that goes on to slow work (a decode, a solve) after its reads ends it here.
+    """
+    if session.in_transaction():
+        if session.new or session.dirty or session.deleted:
+            raise RuntimeError("read_transaction() on a session with unflushed changes; commit them first")
+        session.commit()
+    with session.begin():
+        yield session
+
+
+@contextmanager
 def write_session(factory: sessionmaker[Session]) -> Iterator[Session]:
     """A session whose transaction begins with ``BEGIN IMMEDIATE`` on SQLite; commits on success."""
     session = factory()
@@ -133,6 +158,35 @@ def write_session(factory: sessionmaker[Session]) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+# --- integrity ---------------------------------------------------------------------------------------
+
+#: Lines of ``PRAGMA quick_check`` kept in a message.
+QUICK_CHECK_LINES = 5
+
+
+def integrity_problem(engine: Engine) -> str | None:
+    """``PRAGMA quick_check`` on SQLite: ``None`` when the file is sound, else what SQLite found.
+
+    quick_check reads every page of the file (O(size), no index cross-check), so callers run it at
+    start-up and cache it (``app.services.readiness``). Other databases: ``None`` (they check
+    themselves).
+
+    Raises:
+        sqlalchemy.exc.DBAPIError: the file cannot be opened at all (a zeroed header: "file is not a
+            database"); ``app.errors.database_error_kind`` says ``corrupt``.
+    """
+    if engine.dialect.name != "sqlite":
+        return None
+    with engine.connect() as conn:
+        rows = [str(r[0]) for r in conn.exec_driver_sql(f"PRAGMA quick_check({QUICK_CHECK_LINES})")]
+    if rows == ["ok"]:
+        return None
+    # One row may hold several lines; "*** in database main ***" names the schema, not the damage.
+    lines = [ln.strip() for row in rows for ln in row.splitlines()]
+    found = [ln for ln in lines if ln and not ln.startswith("***")]
+    return "; ".join(found[:QUICK_CHECK_LINES]) or "; ".join(rows)
+
 
 # --- migrations -------------------------------------------------------------------------------------
 

@@ -8,15 +8,17 @@ Services raise ``AppError`` subclasses (or let the queue's / SQLAlchemy's typed 
 
 from __future__ import annotations
 
+import errno
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from http import HTTPStatus
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DatabaseError, DBAPIError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import queue
@@ -102,12 +104,65 @@ ERROR_STATUS: dict[type[BaseException], int] = {
     NotImplementedYet: 501,
     ServiceUnavailable: 503,
     OperationalError: 503,
+    PoolTimeout: 503,
     InsufficientStorage: 507,
 }
+
+#: errno values that mean "no space" (a full disk, a quota, a file-size limit): 507.
+NO_SPACE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+#: What a database error means for the client, by ``database_error_kind``: status and problem slug.
+DB_ERROR_STATUS = {"busy": (503, "database-busy"), "full": (507, "database-full"),
+                   "corrupt": (503, "database-corrupt"), "unavailable": (503, "database-unavailable")}
+
+
+def database_error_kind(exc: BaseException) -> str | None:
+    """What a database error says about the database, from SQLite's result code or the driver's text.
+
+    Returns:
+        ``"busy"`` (locked past the busy timeout, or every pooled connection in use), ``"full"``
+        ("database or disk is full", ENOSPC), ``"corrupt"`` ("database disk image is malformed",
+        "file is not a database"), ``"unavailable"`` (any other operational error: unreachable,
+        unreadable) or ``None``: not the database's state but a bug (an IntegrityError, bad SQL).
+    """
+    if isinstance(exc, PoolTimeout):
+        return "busy"
+    if not isinstance(exc, DBAPIError):
+        return None
+    orig = exc.orig
+    name = str(getattr(orig, "sqlite_errorname", "") or "")
+    text = str(orig if orig is not None else exc).lower()
+    if (name.startswith("SQLITE_FULL") or "database or disk is full" in text or "no space left" in text
+            or "53100" in (getattr(orig, "sqlstate", None), getattr(orig, "pgcode", None))):  # PostgreSQL disk_full
+        return "full"
+    if name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")) or "malformed" in text or "not a database" in text:
+        return "corrupt"
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in text or "busy" in text:
+        return "busy"
+    if isinstance(exc, OperationalError):
+        return "unavailable"
+    return None
+
+
+def database_error_detail(kind: str, exc: BaseException) -> str:
+    """A client's sentence for a database error of ``kind`` (the driver's message, never SQL or paths)."""
+    cause = str(getattr(exc, "orig", None) or type(exc).__name__)
+    if kind == "busy":
+        return "the database is busy; retry shortly"
+    if kind == "full":
+        return f"the database could not be written: the disk is full ({cause}); free space and retry"
+    if kind == "corrupt":
+        return (f"the database file is damaged ({cause}); the service cannot use it until it is restored "
+                "from a backup (docs/deploy.md)")
+    return "the database is unavailable"
 
 
 def status_for(exc: BaseException) -> int:
     """HTTP status for an exception (500 when it is not in ``ERROR_STATUS``)."""
+    kind = database_error_kind(exc)
+    if kind is not None:
+        return DB_ERROR_STATUS[kind][0]
+    if isinstance(exc, OSError) and exc.errno in NO_SPACE_ERRNOS:
+        return 507
     for cls in type(exc).__mro__:
         if cls in ERROR_STATUS:
             return ERROR_STATUS[cls]
@@ -138,12 +193,15 @@ def is_database_busy(exc: OperationalError) -> bool:
     return "locked" in text or "busy" in text
 
 
-def install_error_handlers(app: FastAPI, *, security_headers: Mapping[str, str]) -> None:
+def install_error_handlers(app: FastAPI, *, security_headers: Mapping[str, str],
+                           on_corrupt: Callable[[str], None] | None = None) -> None:
     """Register the handlers that turn every error into a problem document.
 
     Args:
         app: the application.
         security_headers: headers (CSP, ...) added to 500 answers, which bypass the middleware.
+        on_corrupt: called with the detail when a request finds the database file damaged (readyz
+            then answers 503 at once instead of at its next integrity check).
     """
 
     async def app_error(request: Request, exc: Exception) -> JSONResponse:
@@ -170,14 +228,30 @@ def install_error_handlers(app: FastAPI, *, security_headers: Mapping[str, str])
         return problem(422, detail, slug="validation", errors=errors)
 
     async def db_error(request: Request, exc: Exception) -> JSONResponse:
-        assert isinstance(exc, OperationalError)
-        if is_database_busy(exc):
-            log.warning("request %s: database busy: %s", _request_id(request), exc.orig)
-            return problem(503, "the database is busy; retry shortly", slug="database-busy",
-                           headers={"Retry-After": str(BUSY_RETRY_AFTER_S)})
-        log.error("request %s: database error", _request_id(request), exc_info=exc)
-        return problem(503, "the database is unavailable", slug="database-unavailable",
-                       headers={"Retry-After": str(BUSY_RETRY_AFTER_S)})
+        kind = database_error_kind(exc)
+        if kind is None:  # an IntegrityError or bad SQL: a bug, for the 500 handler (and a traceback)
+            raise exc
+        status, slug = DB_ERROR_STATUS[kind]
+        detail = database_error_detail(kind, exc)
+        if kind == "busy":
+            log.warning("request %s: database busy: %s", _request_id(request), getattr(exc, "orig", exc))
+        else:
+            log.error("request %s: database %s", _request_id(request), kind, exc_info=exc)
+        if kind == "corrupt" and on_corrupt is not None:
+            on_corrupt(detail)
+        # A full disk or a damaged file needs a person, not a retry in 2 s.
+        headers = {"Retry-After": str(BUSY_RETRY_AFTER_S)} if kind in ("busy", "unavailable") else {}
+        return problem(status, detail, slug=slug, headers=headers)
+
+    async def os_error(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, OSError)
+        if exc.errno not in NO_SPACE_ERRNOS:  # any other OSError is a bug: the 500 handler's
+            raise exc
+        log.error("request %s: out of disk space on %s %s: %s", _request_id(request), request.method,
+                  request.url.path, exc)
+        # strerror only: the path in str(exc) is the server's business.
+        return problem(507, f"the server ran out of disk space ({exc.strerror or 'no space left'}); "
+                            "free space and retry", slug="insufficient-storage")
 
     async def internal_error(request: Request, exc: Exception) -> JSONResponse:
         rid = _request_id(request)
@@ -192,5 +266,7 @@ def install_error_handlers(app: FastAPI, *, security_headers: Mapping[str, str])
     app.add_exception_handler(queue.InvalidTransition, queue_error)
     app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(RequestValidationError, validation_error)
-    app.add_exception_handler(OperationalError, db_error)
+    app.add_exception_handler(DatabaseError, db_error)
+    app.add_exception_handler(PoolTimeout, db_error)
+    app.add_exception_handler(OSError, os_error)
     app.add_exception_handler(Exception, internal_error)

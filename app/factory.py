@@ -1,8 +1,9 @@
 """The service core's application builder: everything but the pages.
 
-``build_app(settings, mounts=...)`` wires settings, the database engine, the API routers
-(``app.api``), the offline API docs, problem+json errors, request ids and security headers, and calls
-each ``mount`` with the app so a client layer can add its routes. It never imports ``web``
+``build_app(settings, mounts=...)`` wires settings, the database engine (and ``Db``, how the routes
+reach it), the readiness checks, the API routers (``app.api``), the offline API docs, problem+json
+errors, the Host/Origin guard (``app.guard``), request ids and security headers, and calls each
+``mount`` with the app so a client layer can add its routes. It never imports ``web``
 (pyproject.toml's import contracts); ``app.main.create_app`` composes it with the pages.
 """
 
@@ -13,6 +14,7 @@ import hashlib
 import importlib.util
 import logging
 import re
+import threading
 import uuid
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
@@ -25,9 +27,12 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DBAPIError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.api.deps import Db
 from app.config import Settings, get_settings
 from app.db import make_engine, make_session_factory
 from app.errors import install_error_handlers
+from app.guard import HostOriginGuard
+from app.services.readiness import Readiness
 
 log = logging.getLogger(__name__)
 
@@ -162,11 +167,14 @@ def build_app(settings: Settings | None = None, *, mounts: Sequence[Mount] = ())
     for path in (settings.data_dir, settings.videos_dir, settings.tmp_dir, settings.cache_dir):
         path.mkdir(parents=True, exist_ok=True)
     engine = make_engine(settings)
+    readiness = Readiness(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         from app.services import videos
 
+        # The integrity check reads the whole file: in the background, readyz waits for its verdict.
+        threading.Thread(target=readiness.warm, name="monoshot-integrity", daemon=True).start()
         try:
             removed = videos.cleanup_storage(settings=settings, session_factory=app.state.session_factory)
             if removed:
@@ -177,6 +185,7 @@ def build_app(settings: Settings | None = None, *, mounts: Sequence[Mount] = ())
             log.warning("storage cleanup skipped: %s", exc)
         yield
         engine.dispose()
+        readiness.dispose()
 
     app = FastAPI(
         title="monoshot",
@@ -189,6 +198,8 @@ def build_app(settings: Settings | None = None, *, mounts: Sequence[Mount] = ())
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
+    app.state.db = Db(app.state.session_factory, settings.db_max_connections)
+    app.state.readiness = readiness
 
     from app.api import api_router
 
@@ -196,6 +207,8 @@ def build_app(settings: Settings | None = None, *, mounts: Sequence[Mount] = ())
     _include_docs(app)
     for mount in mounts:
         mount(app)
-    install_error_handlers(app, security_headers=SECURITY_HEADERS)
+    install_error_handlers(app, security_headers=SECURITY_HEADERS, on_corrupt=readiness.note_corrupt)
+    # Added last = outermost: the request id and security headers go on the guard's refusals too.
+    app.add_middleware(HostOriginGuard, settings=settings)
     app.add_middleware(RequestContextMiddleware)
     return app

@@ -6,6 +6,7 @@ Layout::
       monoshot.db            SQLite (default database_url)
       videos/<id>.<ext>      uploads under server-chosen names (never the client's)
       tmp/upload-*.part      partial uploads (same filesystem as videos/, so the final rename is atomic)
+                             held under an flock(2) by their process until the row commits
       cache/frames/<video_id>/<n>.jpg   decoded review frames (derived, may be deleted at any time)
 
 Uploads follow OWASP's file-upload guidance: the size limit is enforced before and while the body is
@@ -24,9 +25,10 @@ import re
 import time
 import unicodedata
 import uuid
-from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import anyio.to_thread
 from python_multipart.multipart import MultipartParseError, MultipartParser, parse_options_header
@@ -48,10 +50,17 @@ MULTIPART_SLACK_BYTES = 64 * 1024
 #: Bytes kept from the start of the file for the magic-bytes check.
 HEAD_BYTES = 64
 MAX_DISPLAY_NAME_CHARS = 200
-#: Stale partial uploads older than this are removed at start-up (an upload in progress keeps
-#: touching its file, so its mtime stays fresh).
+#: Without flock(2) (not POSIX) a partial upload is taken for a crash's leftover once older than this
+#: (an upload in progress keeps touching its file, so its mtime stays fresh).
 STALE_TMP_S = 3600.0
 _NO_SPACE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: start-up cleanup falls back to file ages
+    fcntl = None  # type: ignore[assignment]
+#: Whether ownership of upload files is known from locks (else from their age).
+OWNER_LOCKS = fcntl is not None
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
 
 
@@ -121,16 +130,120 @@ def atomic_write_bytes(path: Path, data: bytes, *, fsync: bool = False) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def remove_stale_tmp(settings: Settings, *, now: float | None = None, max_age_s: float = STALE_TMP_S) -> int:
-    """Delete partial uploads left by a crash; returns how many were removed."""
+# --------------------------------------------------------------------------------------------------
+# Ownership of upload files (docs/reliability.md, U9)
+# --------------------------------------------------------------------------------------------------
+#
+# An upload's file, from its first byte in tmp/ until its row is committed (or the file removed),
+# is held under an exclusive flock(2) by the process receiving it. The kernel drops the lock when
+# that process dies, however it dies (kill -9 included), so at start-up a file nobody holds is a
+# crash's leftover, whatever its age, and a file someone holds belongs to a live upload (another
+# API process on the same data dir), whatever its age. The lock is on its own descriptor (closing
+# the write handle keeps it) and follows the inode through the rename into videos/.
+
+
+class OwnerLock:
+    """An exclusive flock(2) held on a file by this process; ``release`` drops it (idempotent)."""
+
+    def __init__(self, fd: int | None) -> None:
+        self._fd = fd
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)  # closing the descriptor drops its lock
+
+
+def _lock_fd(path: Path) -> int | None:
+    """A read descriptor of ``path`` holding an exclusive lock, or ``None`` when another process holds one."""
+    assert fcntl is not None
+    # O_NONBLOCK: a FIFO in place of a file must not hang the opener; O_NOFOLLOW: no symbolic links.
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def create_owned(next_path: Callable[[], Path]) -> tuple[Path, BinaryIO, OwnerLock]:
+    """Create a new file (``next_path()``, exclusively) with its owner lock already held.
+
+    Between creating a file and locking it a starting process's cleanup could take the file for a
+    leftover; then it is locked by that cleanup or already unlinked, and a fresh name is tried.
+
+    Returns:
+        (path, binary write handle, the lock). Close the handle when written; release the lock
+        only once a row references the file or the file is removed.
+    """
+    for _ in range(5):
+        path = next_path()
+        fh = open(path, "xb")  # noqa: SIM115 (returned to the caller)
+        if fcntl is None:
+            return path, fh, OwnerLock(None)
+        try:
+            fd = _lock_fd(path)
+        except OSError:
+            fh.close()
+            raise
+        if fd is not None and os.fstat(fd).st_nlink > 0:
+            return path, fh, OwnerLock(fd)
+        if fd is not None:
+            os.close(fd)
+        fh.close()
+    raise OSError(errno.EAGAIN, "could not create an upload file that stays ours")
+
+
+def take_unowned(path: Path) -> OwnerLock | None:
+    """The lock of a regular file no live process holds (the caller may remove it), else ``None``.
+
+    Without flock(2) every file is taken: callers decide by age then."""
+    if fcntl is None:
+        return OwnerLock(None)
+    try:
+        fd = _lock_fd(path)
+    except (FileNotFoundError, IsADirectoryError):
+        return None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:  # a symbolic link: never ours
+            return None
+        raise
+    return OwnerLock(fd) if fd is not None else None
+
+
+def remove_unowned_partials(settings: Settings, *, now: float | None = None, max_age_s: float = STALE_TMP_S) -> list[str]:
+    """Delete the partial uploads (``tmp/upload-*.part``) that no live process owns: what a crash
+    (kill -9, power loss) left behind. Each removal is logged; returns the names removed.
+
+    ``now``, ``max_age_s``: only without flock(2), where a partial upload older than that is taken
+    for a leftover."""
     now = time.time() if now is None else now
-    removed = 0
+    removed: list[str] = []
     if not settings.tmp_dir.is_dir():
-        return 0
-    for entry in settings.tmp_dir.iterdir():
-        if entry.is_file() and entry.name.startswith("upload-") and now - entry.stat().st_mtime > max_age_s:
+        return removed
+    for entry in sorted(settings.tmp_dir.iterdir()):
+        if not entry.name.startswith("upload-") or entry.is_symlink() or not entry.is_file():
+            continue
+        if not OWNER_LOCKS and now - entry.stat().st_mtime <= max_age_s:
+            continue
+        lock = take_unowned(entry)
+        if lock is None:
+            log.info("keeping partial upload %s: a live process is receiving it", entry.name)
+            continue
+        try:
             entry.unlink(missing_ok=True)
-            removed += 1
+            log.info("removed partial upload %s (left by a process that is gone)", entry.name)
+            removed.append(entry.name)
+        finally:
+            lock.release()
     return removed
 
 
@@ -223,6 +336,8 @@ class ReceivedUpload:
         sha256: hex digest of the content.
         filename: the client's filename, raw (sanitise before use).
         container: the extension chosen by ``sniff_container``.
+        lock: the file's owner lock (``create_owned``); the caller releases it once a row references
+            the file or the file is removed.
     """
 
     temp_path: Path
@@ -230,6 +345,7 @@ class ReceivedUpload:
     sha256: str
     filename: str | None
     container: str
+    lock: OwnerLock = field(default_factory=lambda: OwnerLock(None))
 
 
 def content_length_exceeds(header: str | None, settings: Settings) -> bool:
@@ -259,8 +375,9 @@ class _FileSink:
     def __init__(self, settings: Settings, field_name: str) -> None:
         self.settings = settings
         self.field_name = field_name
-        self.path = settings.tmp_dir / f"upload-{uuid.uuid4().hex}.part"
+        self.path = self._new_path()
         self.fh: object | None = None
+        self.lock = OwnerLock(None)
         self.sha = hashlib.sha256()
         self.size = 0
         self.head = b""
@@ -273,6 +390,9 @@ class _FileSink:
         self._header_value = b""
         self._headers: dict[bytes, bytes] = {}
         self._in_file = False
+
+    def _new_path(self) -> Path:
+        return self.settings.tmp_dir / f"upload-{uuid.uuid4().hex}.part"
 
     # python-multipart callbacks (data[start:end] is valid only during the call)
     def on_part_begin(self) -> None:
@@ -304,7 +424,10 @@ class _FileSink:
             raw = params.get(b"filename")
             self.filename = raw.decode("utf-8", "replace") if raw is not None else None
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+            try:
+                self.path, self.fh, self.lock = create_owned(self._new_path)
+            except OSError as exc:
+                raise _disk_error(exc) from exc
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         n = end - start
@@ -361,7 +484,10 @@ class _FileSink:
 
     def discard(self) -> None:
         self.close()
-        self.path.unlink(missing_ok=True)
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            self.lock.release()
 
 
 def _disk_error(exc: OSError) -> Exception:
@@ -438,4 +564,4 @@ async def receive_upload(
         # Too large, not a video, disk full, client disconnect, cancellation: keep nothing.
         sink.discard()
         raise
-    return ReceivedUpload(sink.path, sink.size, sink.sha.hexdigest(), sink.filename, sink.container)
+    return ReceivedUpload(sink.path, sink.size, sink.sha.hexdigest(), sink.filename, sink.container, sink.lock)

@@ -5,14 +5,17 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Query
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from pydantic import TypeAdapter
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from app.api.deps import SessionDep
+from app.api.deps import DbDep
 from app.schemas import CalibrationDetailOut, CalibrationOut, PointErrorOut, SolveOut
 from app.services import calibrations as svc
 
 router = APIRouter(tags=["calibrations"])
+_CALIBRATIONS = TypeAdapter(list[CalibrationOut])
 
 _EXAMPLE = {
     "name": "gym camera A", "video_id": None, "image_size": [1920, 1080],
@@ -26,11 +29,12 @@ CalibrationBody = Annotated[dict[str, Any], Body(examples=[_EXAMPLE],
 
 @router.post("/calibrations", status_code=201, response_model=CalibrationOut,
              responses={422: {"description": "malformed or unsolvable (the engine's message)"}})
-def create_calibration(body: CalibrationBody, session: SessionDep) -> JSONResponse:
+async def create_calibration(body: CalibrationBody, db: DbDep) -> JSONResponse:
     """Solve the camera pose and store the calibration as version 1."""
-    row = svc.create_calibration(session, body=body)
-    out = CalibrationOut.model_validate(svc.to_out(row)).model_dump(mode="json")
-    return JSONResponse(out, status_code=201, headers={"Location": f"/api/calibrations/{row.id}"})
+    # The service ends its read before the solve, so no connection is held while it solves.
+    out = await db.run(lambda session: CalibrationOut.model_validate(
+        svc.to_out(svc.create_calibration(session, body=body))).model_dump(mode="json"))
+    return JSONResponse(out, status_code=201, headers={"Location": f"/api/calibrations/{out['id']}"})
 
 
 @router.post("/calibrations/solve", response_model=SolveOut)
@@ -45,23 +49,32 @@ async def solve_calibration(body: CalibrationBody) -> SolveOut:
 
 
 @router.get("/calibrations", response_model=list[CalibrationOut])
-def list_calibrations(session: SessionDep, video_id: str | None = None, all_versions: bool = False,
-                      limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                      offset: Annotated[int, Query(ge=0)] = 0) -> list[CalibrationOut]:
+async def list_calibrations(db: DbDep, video_id: str | None = None, all_versions: bool = False,
+                            limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+                            offset: Annotated[int, Query(ge=0)] = 0) -> Response:
     """Newest first; the latest version of each calibration unless ``all_versions``."""
-    rows = svc.list_calibrations(session, video_id=video_id, all_versions=all_versions, limit=limit, offset=offset)
-    return [CalibrationOut.model_validate(svc.to_out(r)) for r in rows]
+
+    def work(session: Session) -> Response:
+        rows = svc.list_calibrations(session, video_id=video_id, all_versions=all_versions, limit=limit,
+                                     offset=offset)
+        items = [CalibrationOut.model_validate(svc.to_out(r)) for r in rows]
+        return Response(_CALIBRATIONS.dump_json(items), media_type="application/json")
+
+    return await db.run(work)
 
 
 @router.get("/calibrations/{calibration_id}", response_model=CalibrationDetailOut)
-def get_calibration(calibration_id: str, session: SessionDep) -> CalibrationDetailOut:
-    row = svc.get_calibration(session, calibration_id=calibration_id)
-    return CalibrationDetailOut.model_validate(dict(svc.to_out(row), data=row.data))
+async def get_calibration(calibration_id: str, db: DbDep) -> CalibrationDetailOut:
+    def work(session: Session) -> CalibrationDetailOut:
+        row = svc.get_calibration(session, calibration_id=calibration_id)
+        return CalibrationDetailOut.model_validate(dict(svc.to_out(row), data=row.data))
+
+    return await db.run(work)
 
 
 @router.put("/calibrations/{calibration_id}", status_code=201, response_model=CalibrationOut)
-def put_calibration(calibration_id: str, body: CalibrationBody, session: SessionDep) -> JSONResponse:
+async def put_calibration(calibration_id: str, body: CalibrationBody, db: DbDep) -> JSONResponse:
     """Store a NEW version (same lineage, version + 1); jobs keep the version they used."""
-    row = svc.new_version(session, calibration_id=calibration_id, body=body)
-    out = CalibrationOut.model_validate(svc.to_out(row)).model_dump(mode="json")
-    return JSONResponse(out, status_code=201, headers={"Location": f"/api/calibrations/{row.id}"})
+    out = await db.run(lambda session: CalibrationOut.model_validate(
+        svc.to_out(svc.new_version(session, calibration_id=calibration_id, body=body))).model_dump(mode="json"))
+    return JSONResponse(out, status_code=201, headers={"Location": f"/api/calibrations/{out['id']}"})

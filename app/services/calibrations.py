@@ -40,12 +40,16 @@ def _refuse_file_references(doc: Mapping[str, Any]) -> None:
     # The engine's loader follows file references (a Gyroflow profile path) relative to a calibration
     # FILE. Over HTTP that would let a client make the server open any path (docs/reliability.md, S3), so only
     # inline data and named presets are accepted here.
+    # Every route that takes a calibration goes through here (tests/api/test_hostile_requests.py
+    # enumerates them from the app): a path, a FIFO or /dev/zero is refused before anything opens it.
     for key in ("intrinsics", "lens_profile"):
         value = doc.get(key)
         if isinstance(value, str) and value.lower().endswith(".json"):
             raise Unprocessable(f"'{key}' names a file; over the API inline the lens profile instead")
-        if isinstance(value, Mapping) and isinstance(value.get("gyroflow"), str):
-            raise Unprocessable(f"'{key}.gyroflow' names a file; over the API inline the Gyroflow profile instead")
+        if isinstance(value, Mapping) and "gyroflow" in value and not isinstance(value["gyroflow"], Mapping):
+            # A string is a file reference; anything else but an inline profile object is no profile.
+            raise Unprocessable(f"'{key}.gyroflow' names a file (or is no profile); over the API inline "
+                                "the Gyroflow profile instead")
 
 
 def split_body(body: Mapping[str, Any]) -> tuple[str | None, str | None, dict[str, Any]]:

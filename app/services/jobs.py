@@ -146,6 +146,17 @@ def get_job(session: Session, *, job_id: str) -> Job:
     return job
 
 
+def job_status(session: Session, *, job_id: str) -> Job:
+    """``get_job`` without the bulky ``result`` column: what a status poll reads (docs/reliability.md, L1).
+    Reading ``result`` from the row afterwards loads it (on an open session only)."""
+    from sqlalchemy.orm import defer
+
+    job = session.get(Job, job_id, options=[defer(Job.result)]) if storage.is_valid_id(job_id) else None
+    if job is None:
+        raise NotFound(f"no job {job_id!r}")
+    return job
+
+
 def job_attempts(session: Session, *, job_id: str) -> Sequence[JobAttempt]:
     return session.scalars(select(JobAttempt).where(JobAttempt.job_id == job_id).order_by(JobAttempt.number)).all()
 

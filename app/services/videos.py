@@ -23,14 +23,15 @@ from starlette.concurrency import run_in_threadpool
 
 from app import storage
 from app.config import Settings
-from app.db import write_transaction
+from app.db import read_transaction, write_transaction
 from app.errors import Conflict, NotFound, Unprocessable
 from app.models import Job, JobState, Video, new_id
 
 log = logging.getLogger(__name__)
 
-#: Files in videos/ without a row are removed at start-up once older than this (a concurrent upload
-#: moves its file in a moment before committing its row).
+#: Without flock(2) (not POSIX), files in videos/ without a row are removed at start-up only once
+#: older than this (a concurrent upload moves its file in a moment before committing its row).
+#: With it, a live upload holds its file's owner lock until the row commits (app/storage.py).
 ORPHAN_MIN_AGE_S = 600.0
 MAX_PLAYER_CHARS = 200
 MAX_NOTES_CHARS = 10_000
@@ -108,7 +109,12 @@ async def upload_video(
     try:
         return await run_in_threadpool(_store_received, received, settings, session_factory)
     finally:
-        received.temp_path.unlink(missing_ok=True)
+        # The owner lock goes last: until the row is committed or the file removed, a starting
+        # process's cleanup must see the file as a live upload's (docs/reliability.md, U9).
+        try:
+            received.temp_path.unlink(missing_ok=True)
+        finally:
+            received.lock.release()
 
 
 def _existing_by_sha(session: Session, sha256: str) -> Video | None:
@@ -273,25 +279,46 @@ def delete_video(session: Session, *, video_id: str, settings: Settings) -> None
 # Frames
 # --------------------------------------------------------------------------------------------------
 
-def frame_jpeg(session: Session, *, video_id: str, index: int, settings: Settings) -> Path:
-    """Path of the JPEG of frame ``index`` (0-based), decoded frame-accurately and cached on disk.
+@dataclass(frozen=True)
+class FrameSource:
+    """What decoding a frame needs from a video's row (read first, on a session closed before the decode)."""
+
+    video_id: str
+    stored_name: str
+    frame_count: int
+
+
+def frame_source(session: Session, *, video_id: str, index: int, settings: Settings) -> FrameSource:
+    """The row facts for frame ``index`` of a video.
 
     Raises:
-        NotFound: unknown video, index outside ``0 .. frame_count-1``, or the video file vanished.
+        NotFound: unknown video, or an index outside ``0 .. frame_count-1``.
+    """
+    video = get_video(session, video_id=video_id)
+    if index < 0 or (video.frame_count >= 0 and index >= video.frame_count):
+        raise NotFound(f"video {video_id} has frames 0..{video.frame_count - 1}; no frame {index}")
+    return FrameSource(video.id, video.stored_name, video.frame_count)
+
+
+def render_frame(source: FrameSource, *, index: int, settings: Settings) -> Path:
+    """Path of the JPEG of frame ``index`` (0-based), decoded frame-accurately and cached on disk.
+    No database access (the decode may take a while).
+
+    Raises:
+        NotFound: the video file vanished, or the frame is beyond the last one.
         Unprocessable: the frame cannot be decoded.
+        OSError: the cache cannot be written (ENOSPC: HTTP 507, app/errors.py).
     """
     import cv2
 
     from worker.pipeline.errors import VideoError
 
-    video = get_video(session, video_id=video_id)
-    if index < 0 or (video.frame_count >= 0 and index >= video.frame_count):
-        raise NotFound(f"video {video_id} has frames 0..{video.frame_count - 1}; no frame {index}")
-    cached = storage.frame_cache_path(settings, video.id, index)
+    video_id = source.video_id
+    cached = storage.frame_cache_path(settings, video_id, index)
     if cached.is_file():
         return cached
-    source = storage.video_path(settings, video.stored_name)
-    if not source.is_file():
+    path = storage.video_path(settings, source.stored_name)
+    if not path.is_file():
         raise NotFound(f"the file of video {video_id} is missing")
     from worker.pipeline.video.decode import read_frame
 
@@ -299,7 +326,7 @@ def frame_jpeg(session: Session, *, video_id: str, index: int, settings: Setting
         with _decode_slots:
             if cached.is_file():  # decoded by a request that held the slot before us
                 return cached
-            frame = read_frame(source, index)
+            frame = read_frame(path, index)
     except VideoError as exc:
         if exc.code == "frame_out_of_range":
             raise NotFound(f"video {video_id} has no frame {index}") from exc
@@ -311,22 +338,54 @@ def frame_jpeg(session: Session, *, video_id: str, index: int, settings: Setting
     return cached
 
 
+def frame_jpeg(session: Session, *, video_id: str, index: int, settings: Settings) -> Path:
+    """``frame_source`` then ``render_frame``; the read transaction ends before the decode, so the
+    session's connection goes back to the pool while the frame is decoded."""
+    with read_transaction(session):
+        source = frame_source(session, video_id=video_id, index=index, settings=settings)
+    return render_frame(source, index=index, settings=settings)
+
+
 # --------------------------------------------------------------------------------------------------
 # Maintenance
 # --------------------------------------------------------------------------------------------------
 
 def cleanup_storage(*, settings: Settings, session_factory: sessionmaker[Session],
                     now: float | None = None, orphan_min_age_s: float = ORPHAN_MIN_AGE_S) -> int:
-    """Remove stale partial uploads and stored files that no row references (docs/reliability.md, U8). Returns the count."""
+    """Remove what a crash left and no live process owns (docs/reliability.md, U8 and U9); returns the count.
+
+    - partial uploads in ``tmp/`` whose owner lock nobody holds (``storage.remove_unowned_partials``);
+    - files in ``videos/`` that no row references and whose owner lock nobody holds (an upload
+      killed between moving its file in and committing its row). A file is removed only after its
+      lock is taken AND a second look finds no row for it, so an upload that committed meanwhile
+      keeps its file; a file a row references is never touched. Nothing is removed from
+      ``videos/`` when the rows cannot be read.
+
+    Each removal is logged with the file's name. ``now``, ``orphan_min_age_s``: only without
+    flock(2), where an unreferenced file younger than that is kept.
+    """
     now = time.time() if now is None else now
-    removed = storage.remove_stale_tmp(settings, now=now)
+    removed = len(storage.remove_unowned_partials(settings, now=now))
     if not settings.videos_dir.is_dir():
         return removed
     with session_factory() as session:
         known = set(session.scalars(select(Video.stored_name)).all())
-    for entry in settings.videos_dir.iterdir():
-        if entry.is_file() and entry.name not in known and now - entry.stat().st_mtime > orphan_min_age_s:
-            log.info("removing orphan upload %s (no database row)", entry.name)
+    for entry in sorted(settings.videos_dir.iterdir()):
+        if entry.name in known or entry.is_symlink() or not entry.is_file():
+            continue
+        if not storage.OWNER_LOCKS and now - entry.stat().st_mtime <= orphan_min_age_s:
+            continue
+        lock = storage.take_unowned(entry)
+        if lock is None:
+            log.info("keeping %s: a live upload is storing it", entry.name)
+            continue
+        try:
+            with session_factory() as session:
+                if session.scalar(select(Video.id).where(Video.stored_name == entry.name)) is not None:
+                    continue  # committed while we looked
             entry.unlink(missing_ok=True)
+            log.info("removed orphan upload %s (no database row, no live owner)", entry.name)
             removed += 1
+        finally:
+            lock.release()
     return removed

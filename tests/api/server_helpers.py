@@ -150,3 +150,37 @@ def read_response_head(sock: socket.socket, timeout_s: float = 10.0) -> tuple[in
             break
         rest += chunk
     return status, headers, rest
+
+
+_HOLDER = """
+import fcntl, os, sys
+fds = []
+for p in sys.argv[1:]:
+    fd = os.open(p, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    fds.append(fd)
+print("locked", flush=True)
+sys.stdin.read()
+"""
+
+
+@contextmanager
+def hold_owner_locks(paths: Sequence[Path], timeout_s: float = 30.0) -> Iterator[subprocess.Popen[str]]:
+    """A live process holding the owner lock (flock, as an upload in progress does; app/storage.py) on
+    each of ``paths`` until the block ends; it is then stopped and reaped by its pid."""
+    proc = subprocess.Popen([sys.executable, "-c", _HOLDER, *map(str, paths)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        if line.strip() != "locked":
+            raise RuntimeError(f"the lock holder did not start (exit {proc.poll()})")
+        yield proc
+    finally:
+        if proc.stdin is not None:
+            proc.stdin.close()
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)

@@ -301,7 +301,11 @@ def test_delete(client: TestClient, settings: Any, tiny_mp4: Path, session_facto
 
 
 def test_orphans_cleaned_at_start_u8(tmp_path: Path, migrated_db_template: Path, tiny_mp4: Path) -> None:
+    """U8/U9: at start-up a stored file without a row and a partial upload that no live process owns
+    are removed, however fresh; a file a row references is kept, however old; and files a live
+    process holds (an upload of another API process, about to commit its row) are kept."""
     from app.main import create_app
+    from tests.api.server_helpers import hold_owner_locks
 
     s = make_test_settings(tmp_path / "data", migrated_db_template)
     with TestClient(create_app(s), raise_server_exceptions=False) as c:
@@ -311,11 +315,14 @@ def test_orphans_cleaned_at_start_u8(tmp_path: Path, migrated_db_template: Path,
     orphan.write_bytes(b"x")
     stale = s.tmp_dir / "upload-deadbeef.part"
     stale.write_bytes(b"y")
-    fresh = s.videos_dir / ("b" * 32 + ".mp4")  # could be an upload about to commit its row
-    fresh.write_bytes(b"z")
-    for p in (orphan, stale, s.videos_dir / f"{vid}.mp4"):
-        os.utime(p, (old, old))
-    with TestClient(create_app(s), raise_server_exceptions=False) as c:
-        assert c.get(f"/api/videos/{vid}").status_code == 200
-    assert not orphan.exists() and not stale.exists() and fresh.exists()
+    live = s.videos_dir / ("b" * 32 + ".mp4")  # moved in by a live upload that is about to commit its row
+    live.write_bytes(b"z")
+    live_part = s.tmp_dir / "upload-cafe.part"
+    live_part.write_bytes(b"w")
+    os.utime(s.videos_dir / f"{vid}.mp4", (old, old))
+    with hold_owner_locks([live, live_part]):
+        with TestClient(create_app(s), raise_server_exceptions=False) as c:
+            assert c.get(f"/api/videos/{vid}").status_code == 200
+        assert not orphan.exists() and not stale.exists()
+        assert live.exists() and live_part.exists()
     assert (s.videos_dir / f"{vid}.mp4").exists()

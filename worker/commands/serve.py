@@ -19,9 +19,13 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.config import SettingsError, load_settings
+    from app.http_protocol import problem_protocol
     from app.main import create_app
     from worker.commands import UsageError
 
+    # The service's own lines (what the start-up cleanup removed, a damaged database) at the chosen
+    # level; the CLI's default of WARNING would drop them.
+    logging.getLogger("app").setLevel(args.log_level.upper())
     try:
         settings = load_settings()
     except SettingsError as exc:
@@ -34,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
                     settings.host)
     app = create_app(settings)
     # uvicorn's access log prints method, path and status, never headers, so the bearer token stays out.
+    # http: uvicorn's own protocol, with a problem+json 400 for requests it cannot parse (app/http_protocol.py).
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                access_log=not args.no_access_log, timeout_graceful_shutdown=10)
+                access_log=not args.no_access_log, timeout_graceful_shutdown=10, http=problem_protocol())
     return 0
