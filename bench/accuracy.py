@@ -72,7 +72,7 @@ ROWS = [  # (metric key, label, unit scale, digits)
 def scene_hash(scene_path: Path) -> str:
     """Cache key: the scene file and the renderer's source, so a renderer change re-renders."""
     h = hashlib.sha256(scene_path.read_bytes())
-    for src in sorted((ROOT / "worker" / "pipeline").glob("synth*.py")):
+    for src in sorted((ROOT / "worker" / "synth").glob("*.py")):
         h.update(src.read_bytes())
     return h.hexdigest()[:16]
 
