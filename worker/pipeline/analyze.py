@@ -115,7 +115,8 @@ def _observations_doc(flight: Flight, joined: Sequence[Observation] = ()) -> lis
 
 
 def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: body_pose.PoseEstimator,
-                    read_frame: Callable[[int], np.ndarray], config: PipelineConfig
+                    read_frame: Callable[[int], np.ndarray], config: PipelineConfig,
+                    held_ball: tuple[float, float, float] | None = None
                     ) -> tuple[Release, WristTrack | None, dict[str, Any]]:
     """The study's hybrid release: kinematic change point, wrist trigger, ReleaseRelationNet.
 
@@ -126,7 +127,7 @@ def _hybrid_release(flight: Flight, kinematic: Release, fps: float, estimator: b
     t_start = time.perf_counter()
     cost: dict[str, Any] = {}
     wrist = body_pose.shooter_wrist_track(flight, kinematic.frame, read_frame, estimator, before=20, after=15,
-                                     cost=cost)
+                                          cost=cost, held_ball=held_ball)
     if wrist is None:
         cost["total_ms"] = round((time.perf_counter() - t_start) * 1e3, 1)
         return kinematic, None, cost
@@ -204,15 +205,18 @@ def _flight_release(flight: Flight, flights: Sequence[Flight], pool: Sequence[Ob
     rel = release.find_release(flight, fps)
     wrist = None
     body_pose_cost: dict[str, Any] | None = None
+    blocked = [(f.observations[0].time_s, f.observations[-1].time_s) for f in flights if f is not flight]
     if pose_estimator is not None and read_frame is not None:
-        rel, wrist, body_pose_cost = _hybrid_release(flight, rel, fps, pose_estimator, read_frame, config)
+        # where the tracker last saw the ball in the hands, when another track held it just before
+        tail = release.held_tail(flight, pool, fps, blocked) if tracked else None
+        held = (tail[2].u, tail[2].v, tail[2].radius_px) if tail is not None else None
+        rel, wrist, body_pose_cost = _hybrid_release(flight, rel, fps, pose_estimator, read_frame, config, held)
         if wrist is None:
             warnings.append(f"flight at frame {flight.start_frame}: no wrist near the ball; "
                             "release from the ball's motion alone")
     if rel.method == "kinematic:track-start" and tracked:
         # the track starts in flight: the held ball's last observations on the track that ended
         # just before bracket the release (release.release_from_held_tail)
-        blocked = [(f.observations[0].time_s, f.observations[-1].time_s) for f in flights if f is not flight]
         rel = release.release_from_held_tail(flight, rel, pool, fps, blocked=blocked) or rel
     return rel, wrist, body_pose_cost
 

@@ -121,8 +121,8 @@ def open_estimator(spec: str | Path, conf_threshold: float = 0.25, nms_iou: floa
 def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callable[[int], np.ndarray],
                         estimator: PoseEstimator, before: int = 10, after: int = 5,
                         min_conf: float = 0.3, near_radii: float = 4.0,
-                        extend_back: int = EXTEND_BACK, cost: dict[str, float] | None = None
-                        ) -> WristTrack | None:
+                        extend_back: int = EXTEND_BACK, cost: dict[str, float] | None = None,
+                        held_ball: tuple[float, float, float] | None = None) -> WristTrack | None:
     """The shooting wrist over frames [candidate - before, candidate + after].
 
     The shooter is the person whose wrist is nearest the ball in the first frames of the window
@@ -142,6 +142,10 @@ def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callab
         estimator: a pose backend.
         cost: when given, filled with what pose cost on this shot: ``frames`` (pose runs),
             ``pose_ms`` (the estimator's time) and ``decode_ms`` (reading the frames).
+        held_ball: (u, v, r) where another track last saw the ball in the hands before the flight:
+            a tracking backend is seeded there rather than from the flight carried back (a parabola
+            through the first samples says little about where the hands were ten frames earlier:
+            one real clip, 150 px off and no person in the crop).
 
     Returns:
         WristTrack, or None when no person's wrist comes near the ball.
@@ -158,7 +162,8 @@ def shooter_wrist_track(flight: Flight, candidate_frame: int, read_frame: Callab
     seed = getattr(estimator, "start_from_ball", None)
     if callable(seed):
         # a tracking backend (BlazePose) starts from the ball where its first frame has it
-        seed(ball[frames[0]][:2], ball[frames[0]][2])
+        start = held_ball if held_ball is not None and frames[0] < first_obs else ball[frames[0]]
+        seed(start[:2], start[2])
     poses: dict[int, list[PersonPose]] = {}
     t_decode = t_pose = 0.0
     for f in frames:

@@ -515,42 +515,11 @@ def _pushed_off_the_flight(detail: ReleaseDetail, t: np.ndarray, uv: np.ndarray,
     return int(np.count_nonzero(dev > PUSH_OFF_RADII * r)) >= PUSH_MIN_SAMPLES
 
 
-def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observation], fps: float,
-                           blocked: Sequence[tuple[float, float]] = ()) -> KinematicRelease | None:
-    """A release the flight's own track cannot time (``kinematic:track-start``), bracketed by the held
-    ball's last observations on another track.
-
-    The tracker often loses the ball in the shooter's hands and finds it again only in flight, a few
-    frames after the release, as a new track. The track that ended just before (the ball carried into
-    the set point) brackets the release from below: the hand pushes the ball FORWARD along the path it
-    then flies, so the ball leaves the fingers at a point of the free flight beyond the held ball's
-    last position, i.e. no earlier than the instant ``t_meet`` at which the flight, carried back in time
-    (a parabola per image coordinate over its first ``HELD_TAIL_FIT_S``), passes nearest that position
-    (and no earlier than the held sample itself). The flight's first sample bounds it from above. What
-    happened in between nobody saw (the hand's push may be anything), so the release time is the middle
-    of ``[max(t_held, t_meet), t_first]`` with the 1-sigma of a uniform spread over it (width / sqrt 12).
-
-    The change-point model (:func:`release_profile`) is not used across the gap: with the hand phase
-    ending several frames before the flight's first sample its hinge is fitted to nothing near the
-    change point, and on the real outdoor clip it put the release 2 frames early with a 0.25-frame
-    sigma that nothing supports.
-
-    Guards (otherwise None): ``rel`` came from the flight's start; the candidate tail is the last
-    detected observation of a track (not the flight's) that has no observation at or after the
-    flight's first sample, ending at most ``HELD_TAIL_MAX_GAP_S`` before it; its apparent radius
-    within ``HELD_TAIL_RADIUS_TOL`` of the flight's; the flight carried back passes within
-    ``HELD_TAIL_MAX_RADII`` ball radii of it; no ``blocked`` interval (another flight's span, s)
-    overlaps the gap. Of several, the latest tail.
-
-    Args:
-        flight: the flight (its first detected samples are carried back).
-        rel: its release from :func:`find_release`.
-        others: observations of other tracks (of no candidate flight).
-        fps: frame rate.
-        blocked: time spans (s) of other candidate flights.
-    """
-    if rel.method != "kinematic:track-start":
-        return None
+def held_tail(flight: Flight, others: Sequence[Observation], fps: float,
+              blocked: Sequence[tuple[float, float]] = ()) -> tuple[float, float, Observation] | None:
+    """The held ball's last observation on the track that ended just before ``flight`` began (the
+    guards of :func:`release_from_held_tail`), as (t_meet s, its distance px from the flight carried
+    back, the observation); None when no track qualifies."""
     det = [o for o in flight.observations if o.source == "detected" and math.isfinite(o.u) and math.isfinite(o.v)]
     if len(det) < HELD_TAIL_MIN_FIT:
         return None
@@ -595,6 +564,48 @@ def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observ
         t_meet = float(grid[k]) + t_f
         if best is None or t_e > best[2].time_s:
             best = (t_meet, float(d[k]), last)
+    return best
+
+
+def release_from_held_tail(flight: Flight, rel: Release, others: Sequence[Observation], fps: float,
+                           blocked: Sequence[tuple[float, float]] = ()) -> KinematicRelease | None:
+    """A release the flight's own track cannot time (``kinematic:track-start``), bracketed by the held
+    ball's last observations on another track.
+
+    The tracker often loses the ball in the shooter's hands and finds it again only in flight, a few
+    frames after the release, as a new track. The track that ended just before (the ball carried into
+    the set point) brackets the release from below: the hand pushes the ball FORWARD along the path it
+    then flies, so the ball leaves the fingers at a point of the free flight beyond the held ball's
+    last position, i.e. no earlier than the instant ``t_meet`` at which the flight, carried back in time
+    (a parabola per image coordinate over its first ``HELD_TAIL_FIT_S``), passes nearest that position
+    (and no earlier than the held sample itself). The flight's first sample bounds it from above. What
+    happened in between nobody saw (the hand's push may be anything), so the release time is the middle
+    of ``[max(t_held, t_meet), t_first]`` with the 1-sigma of a uniform spread over it (width / sqrt 12).
+
+    The change-point model (:func:`release_profile`) is not used across the gap: with the hand phase
+    ending several frames before the flight's first sample its hinge is fitted to nothing near the
+    change point, and on the real outdoor clip it put the release 2 frames early with a 0.25-frame
+    sigma that nothing supports.
+
+    Guards (otherwise None): ``rel`` came from the flight's start; the candidate tail is the last
+    detected observation of a track (not the flight's) that has no observation at or after the
+    flight's first sample, ending at most ``HELD_TAIL_MAX_GAP_S`` before it; its apparent radius
+    within ``HELD_TAIL_RADIUS_TOL`` of the flight's; the flight carried back passes within
+    ``HELD_TAIL_MAX_RADII`` ball radii of it; no ``blocked`` interval (another flight's span, s)
+    overlaps the gap. Of several, the latest tail.
+
+    Args:
+        flight: the flight (its first detected samples are carried back).
+        rel: its release from :func:`find_release`.
+        others: observations of other tracks (of no candidate flight).
+        fps: frame rate.
+        blocked: time spans (s) of other candidate flights.
+    """
+    if rel.method != "kinematic:track-start":
+        return None
+    best = held_tail(flight, others, fps, blocked)
+    t_f = next((o.time_s for o in flight.observations if o.source == "detected" and math.isfinite(o.u)
+                and math.isfinite(o.v)), 0.0)
     if best is None:
         return None
     t_meet, dist, last = best

@@ -238,7 +238,9 @@ def ball_track(flight: Flight, first_frame: int, fit_samples: int = 6) -> tuple[
         ext = np.arange(first_frame, bf[0], dtype=np.int64)
         cu = np.polyfit(f0, bv[:n, 0], deg)
         cv = np.polyfit(f0, bv[:n, 1], deg)
-        extra = np.stack([np.polyval(cu, ext), np.polyval(cv, ext), np.full(ext.size, bv[0, 2])], axis=1)
+        # the radius of the first samples' median: the first alone may be a blurred one, 10 % large
+        extra = np.stack([np.polyval(cu, ext), np.polyval(cv, ext), np.full(ext.size, float(np.median(bv[:n, 2])))],
+                         axis=1)
         bf = np.concatenate([ext, bf])
         bv = np.concatenate([extra, bv])
     return bf, bv
