@@ -119,6 +119,8 @@ def summarise(doc: dict[str, Any]) -> dict[str, Any]:
             "first_obs_frame": s["observations"][0]["frame"] if s["observations"] else None,
             "last_obs_frame": s["observations"][-1]["frame"] if s["observations"] else None,
             "rim": rim_pass(s),
+            "outcome": (s.get("outcome") or {}).get("result"),
+            "outcome_kind": (s.get("outcome") or {}).get("kind"),
             "in_speed_window": SPEED_WINDOW_MPS[0] <= s["speed_mps"] <= SPEED_WINDOW_MPS[1],
             "in_elevation_window": ELEVATION_WINDOW_DEG[0] <= s["elevation_deg"] <= ELEVATION_WINDOW_DEG[1],
         })
@@ -146,6 +148,7 @@ def analyze_shipped(clip: Path, calib: Path) -> tuple[dict[str, Any], list]:
     info, obs = analyze.track_clip(clip, config, info=info,
                                 radius_prior_px=analyze.ball_radius_at_rim_px(ci, report, config))
     doc = analyze.build_document(info, ci, report, obs, config)
+    analyze.add_outcomes(doc, clip, ci, report, config)
     # the same as analyze_video (which re-tracks): checked so this script never drifts from it
     return doc, obs
 
@@ -385,7 +388,8 @@ def _fmt_row(r: dict[str, Any]) -> list[str]:
         lines.append(f"  shot {sh['id']} ({sh['outcome']}): release {s['release_frame']} vs {sh['judged_release']} "
                      f"({'-' if err is None else f'{err:+d}'} fr), {s['speed_mps']:.2f}±{sig['speed_mps'] or 0:.2f} m/s, "
                      f"{s['elevation_deg']:.1f}±{sig['elevation_deg'] or 0:.1f} deg, "
-                     f"az {s['azimuth_deg']:.1f} deg, fit {s['rmse_px']:.2f} px, {rim_txt}")
+                     f"az {s['azimuth_deg']:.1f} deg, fit {s['rmse_px']:.2f} px, {rim_txt}, "
+                     f"outcome {s.get('outcome')} ({s.get('outcome_kind')})")
     for s in r.get("false_shots", []):
         lines.append(f"  FALSE shot: release {s['release_frame']}, {s['speed_mps']:.2f} m/s, "
                      f"{s['elevation_deg']:.1f} deg (obs {s['first_obs_frame']}-{s['last_obs_frame']})")
@@ -410,6 +414,10 @@ def totals(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "median_abs_release_error": (float(np.median([abs(sh["release_error_frames"]) for sh in timed]))
                                      if timed else None),
         "makes_inside": sum(1 for sh in makes if sh["engine"]["rim"]["inside"]), "makes_crossing": len(makes),
+        # make or miss against our judgement, over found shots judged make or miss: right / decided
+        "outcome_judged": len(judged_oc := [sh for sh in shots if sh["found"] and sh["outcome"] in ("make", "miss")]),
+        "outcome_decided": sum(1 for sh in judged_oc if sh["engine"].get("outcome") in ("make", "miss")),
+        "outcome_right": sum(1 for sh in judged_oc if sh["engine"].get("outcome") == sh["outcome"]),
     }
 
 
@@ -463,12 +471,13 @@ def main(argv: list[str] | None = None) -> int:
             print(line)
     tot = totals(rows)
     print("\n| clips measured | judged shots (ball visible) | found (of visible) | false | release within 1 frame "
-          "| median abs release error | makes crossing inside the ring |")
-    print("|---|---|---|---|---|---|---|")
+          "| median abs release error | makes crossing inside the ring | make/miss right (decided, of judged) |")
+    print("|---|---|---|---|---|---|---|---|")
     med = tot["median_abs_release_error"]
     print(f"| {tot['clips_measured']}/{tot['clips']} | {tot['judged']} ({tot['judged_visible']}) | {tot['found']} "
           f"({tot['found_visible']}) | {tot['false']} | {tot['release_within_1']}/{tot['release_timed']} | "
-          f"{'-' if med is None else f'{med:.1f} fr'} | {tot['makes_inside']}/{tot['makes_crossing']} |")
+          f"{'-' if med is None else f'{med:.1f} fr'} | {tot['makes_inside']}/{tot['makes_crossing']} | "
+          f"{tot['outcome_right']} ({tot['outcome_decided']} of {tot['outcome_judged']}) |")
     for clip, calib, judgement in jobs:
         if args.diagnose and clip.name in DIAGNOSE and calib is not None:
             run_diagnose(clip, calib, judgement, args.overlays)

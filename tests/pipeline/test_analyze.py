@@ -197,3 +197,16 @@ def test_a_clip_sped_up_2x_is_measured_in_real_time(rendered, tmp_path: Path) ->
     # told that the clip is real time, the engine finds no shot in it (its balls fall at 4 g)
     forced = analyze_video(fast, calib, config_from_options({"time_scale": 1}))
     assert forced["video"]["time_scale"] == 1.0 and not forced["shots"]
+
+
+def test_make_or_miss_is_decided_where_the_calibration_names_the_rim(rendered) -> None:
+    """The rendered free throw ends on the ring (shots.json flight_end kind "rim"): a rim shot, from
+    the flight and the frames at the ring; without a rim the outcome is unknown and says why."""
+    out = rendered("test_small_court")
+    assert truth_shots(out)[0]["flight_end"]["kind"] == "rim"
+    shot = analyze(out)["shots"][0]
+    oc = shot["outcome"]
+    assert oc["result"] in ("make", "miss") and oc["kind"] is not None and oc["kind"].startswith("rim"), oc
+    assert oc["frames"] and 0.0 < oc["confidence"] <= 1.0 and "image" in oc["method"], oc
+    no_rim = analyze(rendered("test_small"))["shots"][0]["outcome"]
+    assert no_rim["result"] == "unknown" and "names no rim" in no_rim["reason"], no_rim

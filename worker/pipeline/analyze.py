@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from worker.pipeline import camera as calib_mod
+from worker.pipeline import outcome
 from worker.pipeline.body import pose as body_pose
 from worker.pipeline.camera.calibration_file import RIM_NAME
 from worker.pipeline.detect import detectors as detect
@@ -446,8 +447,70 @@ def analyze_video(video_path: str | Path, calibration: Mapping[str, Any] | str |
                          progress=_scaled_progress(progress, _DETECT_SHARE, 1.0), pose_estimator=pose_estimator,
                          read_frame=video.FrameWindow(path) if pose_estimator else None)
     if progress:
+        progress(1.0, "outcome")
+    add_outcomes(doc, path, ci, report, config)
+    if progress:
         progress(1.0, "done")
     return doc
+
+
+#: the frames the image decider reads around a shot's arrival at the ring (seconds before, after)
+OUTCOME_WINDOW_S = (0.3, 1.0)
+
+
+def add_outcomes(doc: dict[str, Any], path: str | Path, ci: CalibrationInput, report: CalibrationReport,
+                 config: PipelineConfig) -> None:
+    """``shots[].outcome`` (make, miss or unknown; docs/outcome.md) for every shot of ``doc``, in place.
+
+    Where the calibration names the rim: the fitted flight's crossing of the ring (``outcome.decide_flight``,
+    its margin judged against the crossing's 1-sigma) combined with what the video shows at the ring
+    around the shot's arrival there (``outcome.decide_clip`` on the ring the camera model projects).
+    Without a rim: unknown, with the reason.
+    """
+    rim_internal = _rim_point(ci)
+    rim_user = next((np.asarray(p.world, dtype=np.float64) for p in ci.points if RIM_NAME.search(p.name)), None)
+    ellipse = None
+    if rim_internal is not None:
+        try:
+            ellipse = outcome.rim_from_pose(report.pose, rim_internal)
+        except ValueError:
+            ellipse = None
+    for shot in doc["shots"]:
+        if rim_user is None:
+            shot["outcome"] = outcome.combine(None, None).as_dict() | {
+                "reason": "the calibration names no rim: add the rim centre to decide make or miss"}
+            continue
+        rel = shot["release"]
+        rim_doc = shot.get("rim") or {}
+        centre = np.asarray(rim_doc.get("rim_centre_m") or rim_user, dtype=np.float64)
+        sig = rim_doc.get("uncertainty") or {}
+        crossing_sigma = max([float(v) for v in (sig.get("depth_m"), sig.get("left_right_m")) if v is not None] or [0.0])
+        obs = shot["observations"]
+        frames = np.array([o["frame"] for o in obs], dtype=np.float64)
+        times = np.array([o["time_s"] for o in obs], dtype=np.float64)
+        # the clip's frame for a time on the shot's own time base (the clip may be re-timed)
+        slope, icpt = np.polyfit(times, frames, 1) if len(obs) >= 2 and times[-1] > times[0] else (_info_fps(doc), 0.0)
+        t_s, pos = outcome.sample_state(np.asarray(rel["position_m"], float), np.asarray(rel["velocity_mps"], float),
+                                        float(rel["time_s"]), config.physics)
+        flight = outcome.decide_flight(t_s, pos, outcome.RimGeometry(centre_m=centre), crossing_sigma_m=crossing_sigma,
+                                       frame_times_s=times, frames=frames.astype(np.int64))
+        image = None
+        t_ring = rim_doc.get("time_s")
+        if ellipse is not None:
+            t_mid = float(t_ring) if t_ring is not None else float(times[-1])
+            start = max(0, int(math.floor(slope * (t_mid - OUTCOME_WINDOW_S[0]) + icpt)))
+            stop = int(math.ceil(slope * (t_mid + OUTCOME_WINDOW_S[1]) + icpt))
+            try:
+                image = outcome.decide_clip(path, rim=ellipse, start=start, stop=stop).outcome
+            except (PipelineError, ValueError) as exc:
+                log.warning("outcome from the video skipped: %s", exc)
+        shot["outcome"] = outcome.combine(image, flight).as_dict()
+
+
+def _info_fps(doc: dict[str, Any]) -> float:
+    """The clip's frame rate from its document (frames per second of the shots' time base)."""
+    v = doc.get("video", {})
+    return float(v.get("fps") or 30.0) / float(v.get("time_scale") or 1.0)
 
 
 def refit_shot(shot: Mapping[str, Any], calibration: Mapping[str, Any] | CalibrationInput,

@@ -207,6 +207,17 @@ class RefitDocument(TypedDict):
     excluded_frames: list[int]
 
 
+class OutcomeDocument(TypedDict):
+    """``shots[].outcome``: make or miss (docs/outcome.md)."""
+
+    result: str                 # make | miss | unknown
+    kind: str | None            # swish | rim-in | rim-out | board-in | board-out | airball | None
+    confidence: float           # 0..1, how much evidence (not a calibrated probability)
+    frames: list[int]           # the frames that decided it
+    method: str                 # flight | image | flight+image | none
+    reason: str
+
+
 class ShotDocument(TypedDict):
     """One entry of ``shots``."""
 
@@ -227,6 +238,7 @@ class ShotDocument(TypedDict):
     wrist: NotRequired[list[WristPoint]]
     correction: NotRequired[CorrectionDocument]
     refit: NotRequired[RefitDocument]
+    outcome: NotRequired[OutcomeDocument]
 
 
 class ResultDocument(TypedDict):
