@@ -254,7 +254,10 @@ CSV_COLUMNS = (
     "shot_index", "version", "release_frame", "release_time_s", "release_x_m", "release_y_m", "release_z_m",
     "release_height_m", "speed_mps", "speed_unc_mps", "elevation_deg", "elevation_unc_deg", "azimuth_deg",
     "azimuth_unc_deg", "entry_angle_deg", "apex_height_m", "rmse_px", "method", "excluded",
+    "outcome", "outcome_kind", "rim_depth_m", "rim_left_right_m",
 )
+#: columns read from the shot's entry in the job's result document, not from the shots table
+_FROM_RESULT = {"outcome", "outcome_kind", "rim_depth_m", "rim_left_right_m"}
 
 
 def shots_csv(session: Session, *, job_id: str) -> str:
@@ -262,10 +265,17 @@ def shots_csv(session: Session, *, job_id: str) -> str:
     job = get_job(session, job_id=job_id)
     if job.state != JobState.SUCCEEDED:
         raise Conflict(f"job {job_id} is {job.state.value}; shots exist once it has succeeded", state=job.state.value)
+    # make or miss and the rim-plane figures come from the result document (by shot index: a
+    # coach's re-fit keeps the outcome the video showed)
+    by_index = {d.get("index", k): d for k, d in enumerate((job.result or {}).get("shots") or []) if isinstance(d, dict)}
     rows = []
     for shot in list_shots(session, job_id=job.id):
-        values = {c: getattr(shot, c) for c in CSV_COLUMNS if c != "shot_index"}
+        values = {c: getattr(shot, c) for c in CSV_COLUMNS if c != "shot_index" and c not in _FROM_RESULT}
         values["shot_index"] = shot.index
+        doc = by_index.get(shot.index) or {}
+        oc, rim = doc.get("outcome") or {}, doc.get("rim") or {}
+        values.update(outcome=oc.get("result"), outcome_kind=oc.get("kind"), rim_depth_m=rim.get("depth_m"),
+                      rim_left_right_m=rim.get("left_right_m"))
         rows.append(values)
     return csv_export.csv_text(CSV_COLUMNS, rows, lineterminator="\n")
 

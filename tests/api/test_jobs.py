@@ -33,6 +33,11 @@ def result_doc(n_shots: int) -> dict[str, Any]:
             "trajectory": [], "observations": [],
             "fit": {"method": "reprojection", "rmse_px": 0.7, "n_points": 40},
         })
+    if shots:
+        shots[0]["outcome"] = {"result": "make", "kind": "swish", "confidence": 0.9, "frames": [40, 41],
+                               "method": "flight+image", "reason": "through the ring"}
+        shots[0]["rim"] = {"entry_angle_deg": 44.0, "depth_m": 0.05, "left_right_m": -0.02, "time_s": 1.3,
+                           "position_m": [4.2, 3.05, 0.0], "rim_centre_m": [4.2, 3.05, 0.0]}
     return {"schema": "monoshot.result/1", "video": {"fps": 30.0, "frame_count": 30, "width": 64, "height": 64},
             "calibration": {"reprojection_error_px": 0.1, "camera_position_m": [1, 2.5, 8]},
             "shots": shots, "warnings": []}
@@ -226,6 +231,10 @@ def test_result_and_csv(app: Any, client: TestClient, refs: dict[str, str]) -> N
     assert float(rows[1]["release_time_s"]) == pytest.approx(1.1)
     assert float(rows[0]["speed_unc_mps"]) == pytest.approx(0.05)
     assert float(rows[2]["release_height_m"]) == pytest.approx(1.92)
+    # make or miss and the rim-plane figures, from the result document's shots
+    assert (rows[0]["outcome"], rows[0]["outcome_kind"]) == ("make", "swish")
+    assert float(rows[0]["rim_depth_m"]) == pytest.approx(0.05) and float(rows[0]["rim_left_right_m"]) == -0.02
+    assert rows[1]["outcome"] == "" and rows[1]["rim_depth_m"] == ""
     shots = client.get("/api/shots", params={"video_id": refs["video_id"]}).json()
     assert len(shots) == 3 and {s["job_id"] for s in shots} == {jid}
     assert len(client.get("/api/shots", params={"player": "Ann"}).json()) == 3
