@@ -96,6 +96,8 @@ def _shot_view(row: Shot, doc: Mapping[str, Any], report: Any, ci: Any, fx: floa
             "uncertainty": doc.get("uncertainty") or {},
             "fit": doc.get("fit") or {}, "release_confidence": n.release_confidence,
             "release_method": n.release_method,
+            # make or miss and the rim-plane figures (docs/result-format.md), None where unknown
+            "outcome": doc.get("outcome"), "rim": doc.get("rim"),
         },
         "observations": obs,
         # The shooting wrist when pose ran: [{frame, u, v, conf}] (absent from results without pose).

@@ -285,6 +285,9 @@ def test_4_review_keyboard_and_refit(flow: Flow) -> None:
     assert abs(release - truth["release_frame"]) <= 8, (release, [t["release_frame"] for t in truths])
     speed = float(page.locator("#num-speed").inner_text().split()[0])
     assert speed == pytest.approx(truth["speed_mps"], rel=0.25)
+    # make or miss as the result says it, in words (unknown says why)
+    outcome = page.locator("#num-outcome").inner_text()
+    assert outcome.split()[0].rstrip(":") in ("make", "miss", "unknown") and ":" in outcome, outcome
     page.locator("#review-canvas").focus()
     page.keyboard.press("ArrowRight")
     assert _frame(page) == release + 1

@@ -253,6 +253,20 @@ export function init() {
     }
   }
 
+  function outcomeText(o) {
+    if (!o) return "– (not decided: analysed before make/miss existed)";
+    const kind = o.kind ? ` (${o.kind})` : "";
+    const conf = o.result === "unknown" ? "" : `, confidence ${fmt(o.confidence, 2)}`;
+    return `${o.result}${kind}${conf}: ${o.reason || ""}`;
+  }
+
+  function rimText(r) {
+    if (!r) return "– (the flight does not cross the rim plane, or no rim in the calibration)";
+    const u = r.uncertainty || {};
+    const pmv = (val, unc) => `${fmt(val, 2)}${unc !== undefined && unc !== null ? ` ± ${fmt(unc, 2)}` : ""}`;
+    return `${pmv(r.depth_m, u.depth_m)} m from the rim centre along the shot, ${pmv(r.left_right_m, u.left_right_m)} m across`;
+  }
+
   function numberRows(v) {
     const n = v.numbers, u = n.uncertainty || {}, f = n.fit || {};
     // Small uncertainties get one more decimal so "± 0.0" never hides a real, small figure.
@@ -272,6 +286,8 @@ export function init() {
       ["release", "Release frame / time", `${n.release_frame ?? "–"} / ${fmt(n.release_time_s, 3)} s`],
       ["release-method", "Release found by", `${n.release_method || "–"}${n.release_confidence !== undefined && n.release_confidence !== null ? ` (confidence ${fmt(n.release_confidence, 2)})` : ""}`],
       ["entry", "Entry angle at the rim", n.entry_angle_deg === null || n.entry_angle_deg === undefined ? "– (no rim in the calibration)" : `${fmt(n.entry_angle_deg, 1)} deg`],
+      ["outcome", "Make or miss", outcomeText(n.outcome)],
+      ["at-rim", "At the rim: depth / left-right", rimText(n.rim)],
       ["apex", "Apex height", n.apex_height_m === null || n.apex_height_m === undefined ? "–" : `${fmt(n.apex_height_m, 2)} m`],
       ["fit", "Fit", `${f.method || "–"}, residual ${fmt(f.rmse_px, 2)} px, ${f.n_points ?? "–"} points`],
     ];
