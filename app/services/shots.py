@@ -152,6 +152,47 @@ def review(session: Session, *, job_id: str, settings: Settings) -> dict[str, An
     return out
 
 
+def _fit_refs(session: Session, job_id: str, no_result: str) -> tuple[Any, Any, Any]:
+    """(job, video, calibration) of a job whose shots a coach corrects or adds to; ``no_result``: the
+    Conflict's words when the job has no result."""
+    job, video, cal = job_with_refs(session, job_id=job_id)
+    if str(job.state) != JobState.SUCCEEDED or job.result is None:
+        raise Conflict(no_result)
+    if video is None or cal is None:
+        raise Conflict("the job's video or calibration is gone")
+    return job, video, cal
+
+
+def _engine_fit(job: Any, video: Any, cal: Any, shot: Mapping[str, Any], what: str, **kw: Any
+                ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The engine's ``refit_shot`` on ``shot`` with the job's options (``kw``: release_frame,
+    excluded_frames): (the new shot document, its shots-table row). ``what`` names the input in the
+    error when the engine's answer is no usable shot.
+
+    Raises:
+        Unprocessable: the engine refuses it, or its answer is no usable shot.
+        NotImplementedYet: the engine has no ``refit_shot``.
+    """
+    from worker.results import RESULT_SCHEMA, ResultFormatError, shot_rows
+
+    try:
+        from worker.pipeline.analyze import refit_shot
+    except ImportError as exc:
+        raise NotImplementedYet("the engine has no refit_shot yet") from exc
+    options = {k: v for k, v in dict(job.options or {}).items() if not k.startswith("_")}
+    try:
+        new = refit_shot(shot, cal.data, options, video_size=(video.width, video.height), **kw)
+        if "index" in shot:
+            new["index"] = shot["index"]
+        row_dict = shot_rows({"schema": RESULT_SCHEMA, "shots": [new]}, job_id=job.id,
+                             video_id=job.video_id, calibration_id=job.calibration_id)[0]
+    except PipelineError as exc:
+        raise Unprocessable(str(exc)) from exc
+    except ResultFormatError as exc:
+        raise Unprocessable(f"{what} did not give a usable shot: {exc}") from exc
+    return new, row_dict
+
+
 def refit(session: Session, *, job_id: str, index: int, settings: Settings, version: int | None = None,
           release_frame: int | None = None, excluded_frames: Sequence[int] = ()) -> Shot:
     """Re-fit a shot with a moved release frame and/or excluded detections: a NEW version is stored.
@@ -165,17 +206,7 @@ def refit(session: Session, *, job_id: str, index: int, settings: Settings, vers
         Unprocessable: the engine refuses the correction.
         NotImplementedYet: the engine has no ``refit_shot``.
     """
-    from worker.results import RESULT_SCHEMA, ResultFormatError, shot_rows
-
-    try:
-        from worker.pipeline.analyze import refit_shot
-    except ImportError as exc:
-        raise NotImplementedYet("the engine has no refit_shot yet") from exc
-    job, video, cal = job_with_refs(session, job_id=job_id)
-    if str(job.state) != JobState.SUCCEEDED or job.result is None:
-        raise Conflict("the job has no result to correct")
-    if video is None or cal is None:
-        raise Conflict("the job's video or calibration is gone")
+    job, video, cal = _fit_refs(session, job_id, "the job has no result to correct")
     rows = session.scalars(select(Shot).where(Shot.job_id == job.id, Shot.index == index)
                            .order_by(Shot.version)).all()
     if not rows:
@@ -184,20 +215,10 @@ def refit(session: Session, *, job_id: str, index: int, settings: Settings, vers
     shot = shot_doc(settings, job, base)
     if shot is None:
         raise Conflict("the shot's stored document is missing")
-    options = dict(job.options or {})
     if release_frame is None:
         release_frame = (shot.get("correction") or {}).get("release_frame")
-    try:
-        new = refit_shot(shot, cal.data, {k: v for k, v in options.items() if not k.startswith("_")},
-                         release_frame=release_frame, excluded_frames=excluded_frames,
-                         video_size=(video.width, video.height))
-        new["index"] = index
-        row_dict = shot_rows({"schema": RESULT_SCHEMA, "shots": [new]}, job_id=job.id,
-                             video_id=job.video_id, calibration_id=job.calibration_id)[0]
-    except PipelineError as exc:
-        raise Unprocessable(str(exc)) from exc
-    except ResultFormatError as exc:
-        raise Unprocessable(f"the re-fit did not give a usable shot: {exc}") from exc
+    new, row_dict = _engine_fit(job, video, cal, {**shot, "index": index}, "the re-fit",
+                                release_frame=release_frame, excluded_frames=excluded_frames)
     row_dict.update(index=index, version=max(r.version for r in rows) + 1, parent_id=base.id)
     new["refit"] = {"parent_version": base.version, "release_frame": release_frame,
                     "excluded_frames": sorted(set(excluded_frames))}
@@ -240,17 +261,7 @@ def fit_by_hand(session: Session, *, job_id: str, settings: Settings, clicks: Se
         Unprocessable: fewer than ``MIN_CLICKS`` frames, or the engine refuses the fit.
         NotImplementedYet: the engine has no ``refit_shot``.
     """
-    from worker.results import RESULT_SCHEMA, ResultFormatError, shot_rows
-
-    try:
-        from worker.pipeline.analyze import refit_shot
-    except ImportError as exc:
-        raise NotImplementedYet("the engine has no refit_shot yet") from exc
-    job, video, cal = job_with_refs(session, job_id=job_id)
-    if str(job.state) != JobState.SUCCEEDED or job.result is None:
-        raise Conflict("the job has no result to add a shot to")
-    if video is None or cal is None:
-        raise Conflict("the job's video or calibration is gone")
+    job, video, cal = _fit_refs(session, job_id, "the job has no result to add a shot to")
     by_frame: dict[int, Mapping[str, Any]] = {}
     for c in clicks:
         frame = int(c["frame"])
@@ -266,16 +277,7 @@ def fit_by_hand(session: Session, *, job_id: str, settings: Settings, clicks: Se
             "radius_px": None if c.get("radius_px") is None else float(c["radius_px"]),
             "source": "detected", "clicked": True} for f, c in sorted(by_frame.items())]
     release = min(by_frame) if release_frame is None else int(release_frame)
-    options = {k: v for k, v in dict(job.options or {}).items() if not k.startswith("_")}
-    try:
-        new = refit_shot({"observations": obs}, cal.data, options, release_frame=release,
-                         video_size=(video.width, video.height))
-        row_dict = shot_rows({"schema": RESULT_SCHEMA, "shots": [new]}, job_id=job.id,
-                             video_id=job.video_id, calibration_id=job.calibration_id)[0]
-    except PipelineError as exc:
-        raise Unprocessable(str(exc)) from exc
-    except ResultFormatError as exc:
-        raise Unprocessable(f"the clicks did not give a usable shot: {exc}") from exc
+    new, row_dict = _engine_fit(job, video, cal, {"observations": obs}, "the clicks", release_frame=release)
     new["fitted_by_hand"] = {"clicks": len(obs), "release_frame": release}
     with write_transaction(session):
         taken = session.scalar(select(func.max(Shot.index)).where(Shot.job_id == job.id))

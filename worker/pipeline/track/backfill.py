@@ -53,7 +53,7 @@ def search_back(track_obs: Sequence[Observation], frames: Iterable[Frame], detec
         New observations (track id of ``track_obs``), oldest first; empty when nothing was found.
     """
     det = [o for o in track_obs if o.source == "detected"]
-    if len(det) < 3 or not track_obs:
+    if len(det) < 3:
         return []
     first_frame = track_obs[0].frame
     tid = track_obs[0].track_id

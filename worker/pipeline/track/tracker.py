@@ -342,11 +342,9 @@ class _Tracker:
 
         found = backfill.search_back(tr.obs, self.recent, self.detector, self._hints, roi_radii=self.p.roi_radii,
                                      max_misses=self.p.backfill_max_misses, taken=taken)
-        if found:
-            first = tr.obs[0].frame
-            tr.obs[:0] = [Observation(o.frame, o.time_s, o.u, o.v, o.radius_px, o.source, o.score, tr.tid)
-                          for o in found]
-            log.debug("track %d: %d frames found back from frame %d", tr.tid, len(found), first)
+        if found:  # already this track's (the track id of its observations)
+            log.debug("track %d: %d frames found back from frame %d", tr.tid, len(found), tr.obs[0].frame)
+            tr.obs[:0] = found
 
     def _refill_gap(self, tr: _Track, det: Detection, frame_idx: int, time_s: float) -> None:
         """Replace a bridged gap's one-sided predictions by a quadratic through both sides."""
